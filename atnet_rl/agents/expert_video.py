@@ -1,0 +1,207 @@
+"""The one expert video the agent imitates: reading (with checks), recording, its joint trajectory.
+
+An expert video is either a plain video file (``.mp4``, ``.mov``, ... anything OpenCV reads;
+a user's own demonstration) or a demo directory of :mod:`atnet_rl.data` whose ``view0.mp4`` is
+the policy camera. A demo this module records also keeps the expert's joint trajectory in
+``meta.json`` (``"joint_pos"``: ``[T, 6]``, the reset state then the state after each action), so
+the evaluation can measure how close the agent's joints come to the expert's.
+
+Frame convention (the reward's, :class:`atnet_rl.transforms.ExpertAlignmentReward`): frame 0 is
+the reset frame, frame ``k`` the one after the ``k``-th action, so an episode of ``N`` steps
+needs ``N + 1`` frames. A shorter video is accepted with a warning: the reward then compares
+every later step with its last frame.
+
+Examples:
+    >>> import numpy as np, tempfile, os
+    >>> from atnet_rl.data import write_demo
+    >>> root = tempfile.mkdtemp()
+    >>> _ = write_demo(os.path.join(root, "expert"), [np.zeros((4, 32, 32, 3), np.uint8)],
+    ...                [{"contact": 0}] * 4, {"joint_pos": np.zeros((4, 6)).tolist()})
+    >>> expert = load_expert_video(os.path.join(root, "expert"), episode_steps=3)
+    >>> expert.frames.shape, expert.joint_pos.shape
+    ((4, 32, 32, 3), (4, 6))
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from atnet_rl.data import demo_exists, write_demo
+
+EXPERT_VIEW_FILE = "view0.mp4"
+
+
+class ExpertVideoError(ValueError):
+    """The expert video is missing, unreadable or unusable; the message names the file."""
+
+
+class ShortExpertVideoWarning(UserWarning):
+    """The expert video has fewer frames than an episode needs; its last frame is reused."""
+
+
+@dataclass
+class ExpertVideo:
+    """Frames ``uint8 [T, H, W, 3]`` (RGB) of the expert video, its joints if known, its source."""
+
+    frames: np.ndarray
+    joint_pos: np.ndarray | None
+    source: Path
+
+
+def read_video_frames(path: str | os.PathLike) -> np.ndarray:
+    """All frames of a video file as ``uint8 [T, H, W, 3]`` RGB.
+
+    Raises:
+        ExpertVideoError: the file does not exist, OpenCV cannot open it, or it has no frames.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ExpertVideoError(f"expert video {path} does not exist")
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise ExpertVideoError(f"expert video {path} cannot be opened by OpenCV (not a video?)")
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+    capture.release()
+    if not frames:
+        raise ExpertVideoError(f"expert video {path} has no readable frames")
+    return np.stack(frames)
+
+
+def load_expert_video(
+    path: str | os.PathLike, episode_steps: int, image_size: int | None = None
+) -> ExpertVideo:
+    """Reads and checks the expert video for episodes of ``episode_steps`` steps.
+
+    Args:
+        path: a video file, or a demo directory (its ``view0.mp4`` and ``meta.json``).
+        episode_steps: the env's episode length in steps; ``episode_steps + 1`` frames are
+            needed (reset frame + one per step).
+        image_size: resize the frames to this square size (area interpolation); ``None``
+            keeps them.
+
+    Raises:
+        ExpertVideoError: see :func:`read_video_frames`; a demo directory that is incomplete;
+            a ``joint_pos`` in ``meta.json`` whose length differs from the video's.
+
+    Warns:
+        ShortExpertVideoWarning: fewer than ``episode_steps + 1`` frames.
+    """
+    path = Path(path)
+    joint_pos = None
+    if path.is_dir():
+        if not demo_exists(path):
+            raise ExpertVideoError(
+                f"expert demo directory {path} is incomplete (expected {EXPERT_VIEW_FILE}, "
+                "labels.csv and meta.json written by atnet_rl.data.write_demo)"
+            )
+        frames = read_video_frames(path / EXPERT_VIEW_FILE)
+        meta = json.loads((path / "meta.json").read_text())
+        if "joint_pos" in meta:
+            joint_pos = np.asarray(meta["joint_pos"], dtype=np.float64)
+            if len(joint_pos) != len(frames):
+                raise ExpertVideoError(
+                    f"{path / 'meta.json'}: joint_pos has {len(joint_pos)} rows, the video "
+                    f"{path / EXPERT_VIEW_FILE} has {len(frames)} frames; they must match"
+                )
+    else:
+        frames = read_video_frames(path)
+    needed = episode_steps + 1
+    if len(frames) < needed:
+        warnings.warn(
+            f"expert video {path} has {len(frames)} frames, an episode of {episode_steps} steps "
+            f"needs {needed}; steps past frame {len(frames) - 1} are compared with its last frame",
+            ShortExpertVideoWarning,
+            stacklevel=2,
+        )
+    if image_size is not None and frames.shape[1:3] != (image_size, image_size):
+        frames = np.stack(
+            [cv2.resize(f, (image_size, image_size), interpolation=cv2.INTER_AREA) for f in frames]
+        )
+    return ExpertVideo(frames=frames, joint_pos=joint_pos, source=path)
+
+
+def write_expert_demo(
+    directory: str | os.PathLike,
+    frames: np.ndarray,
+    joint_pos: np.ndarray,
+    labels: list[dict[str, int]],
+    meta: dict,
+    fps: float = 20.0,
+) -> Path:
+    """Writes a recorded expert episode as a one-view demo with its joint trajectory in meta."""
+    if len(joint_pos) != len(frames) or len(labels) != len(frames):
+        raise ValueError(
+            f"frames ({len(frames)}), joint_pos ({len(joint_pos)}) and labels ({len(labels)}) "
+            "must have one entry per frame"
+        )
+    meta = {**meta, "joint_pos": np.asarray(joint_pos, dtype=np.float64).tolist()}
+    return write_demo(directory, [np.asarray(frames, np.uint8)], labels, meta, fps=fps)
+
+
+def record_expert_demo(
+    directory: str | os.PathLike,
+    seed: int,
+    camera: str,
+    image_size: int,
+    num_beads: int,
+    episode_steps: int,
+    failure: str | None = None,
+) -> Path:
+    """Records one scripted-expert episode from ``camera`` as a one-view demo with its joints.
+
+    The env is reset with ``seed`` (which fixes the scene layout) and stepped ``episode_steps``
+    times with ``envs.ScriptedExpert`` (failures do not end the episode), giving
+    ``episode_steps + 1`` frames and joint states. ``meta.json`` holds ``seed``, ``camera``,
+    ``failure``, ``beads_in_target`` (at the end) and ``joint_pos``.
+
+    Args:
+        directory: the demo directory to write (atomically, by :func:`atnet_rl.data.write_demo`).
+        seed: reset seed; pick one the embedding's dataset does not use.
+        camera: the camera to record, normally the agent's policy camera.
+        image_size: frame size in px.
+        num_beads: beads in the source cup.
+        episode_steps: number of expert actions.
+        failure: ``None`` for a successful pour, or an ``envs.ScriptedExpert`` failure mode.
+    """
+    import envs  # the pybullet world; only this function needs it
+
+    env = envs.PourEnv(
+        image_size=image_size,
+        policy_camera=camera,
+        num_beads=num_beads,
+        max_episode_steps=episode_steps,
+        terminate_on_failure=False,
+    )
+    try:
+        expert = envs.ScriptedExpert(env, failure=failure, seed=seed)
+        obs, info = env.reset(seed=seed)
+        frames, joints, labels = [obs["pixels"]], [obs["joint_pos"]], [info["labels"]]
+        for _ in range(episode_steps):
+            obs, _, _, _, info = env.step(expert(obs))
+            frames.append(obs["pixels"])
+            joints.append(obs["joint_pos"])
+            labels.append(info["labels"])
+    finally:
+        env.close()
+    meta = {
+        "seed": int(seed),
+        "camera": camera,
+        "failure": failure,
+        "beads_in_target": float(info["beads_in_target"]),
+        "role": "expert video for ddpg_pour (not in any embedding dataset)",
+    }
+    return write_expert_demo(
+        directory, np.stack(frames), np.stack(joints), labels, meta, fps=env.metadata["render_fps"]
+    )

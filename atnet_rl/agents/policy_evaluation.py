@@ -1,0 +1,194 @@
+"""Deterministic evaluation of a policy in the pour env and the side-by-side video.
+
+Metrics of one evaluation (written to ``eval.json`` by the recipe):
+
+- ``mean_return``: the mean over episodes of the accumulated expert-alignment reward.
+- ``mean_beads_in_target``: the mean over episodes of the fraction of beads in the target cup
+  at the episode's end.
+- ``success_rate``: the fraction of episodes that end with at least ``success_threshold`` of
+  the beads in the target (the project's target: >= 0.7 on >= 80% of episodes).
+- ``mean_joint_distance``: the mean over episodes of
+  ``mean_t ||q_agent(t) - q_expert(min(t, T-1))||_2`` (radians, 6 joints), where ``q(0)`` is the
+  reset state and ``q(t)`` the state after the ``t``-th action, for both trajectories; ``None``
+  when the expert's joint trajectory is unknown (a user's own video).
+
+Examples:
+    >>> import numpy as np
+    >>> joint_trajectory_distance(np.zeros((3, 6)), np.ones((2, 6)))  # sqrt(6) at every t
+    2.449489742783178
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import tqdm
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+
+def joint_trajectory_distance(agent: np.ndarray, expert: np.ndarray) -> float:
+    """``mean_t ||agent[t] - expert[min(t, T_e - 1)]||_2`` over the agent's ``T_a`` steps.
+
+    Args:
+        agent: ``[T_a, J]`` joint positions of the agent.
+        expert: ``[T_e, J]`` joint positions of the expert.
+    """
+    agent, expert = np.asarray(agent, np.float64), np.asarray(expert, np.float64)
+    if agent.ndim != 2 or expert.ndim != 2 or agent.shape[1] != expert.shape[1]:
+        raise ValueError(
+            f"joint trajectories must be [T, J] with the same J; got agent {agent.shape}, "
+            f"expert {expert.shape}"
+        )
+    if len(agent) == 0 or len(expert) == 0:
+        raise ValueError(f"empty joint trajectory: agent {agent.shape}, expert {expert.shape}")
+    index = np.minimum(np.arange(len(agent)), len(expert) - 1)
+    return float(np.linalg.norm(agent - expert[index], axis=1).mean())
+
+
+@dataclass
+class EvaluationResult:
+    """Per-episode numbers of a deterministic evaluation and the first episode's frames."""
+
+    returns: list[float]
+    beads_in_target: list[float]
+    joint_distances: list[float] | None
+    success_threshold: float
+    frames: np.ndarray | None = field(default=None, repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON-able metrics (see the module docstring)."""
+        beads = np.asarray(self.beads_in_target)
+        return {
+            "episodes": len(self.returns),
+            "mean_return": float(np.mean(self.returns)),
+            "returns": [float(r) for r in self.returns],
+            "mean_beads_in_target": float(beads.mean()),
+            "beads_in_target": [float(b) for b in beads],
+            "success_threshold": self.success_threshold,
+            "success_rate": float((beads >= self.success_threshold).mean()),
+            "mean_joint_distance": (
+                None if self.joint_distances is None else float(np.mean(self.joint_distances))
+            ),
+            "joint_distances": self.joint_distances,
+        }
+
+
+def _trajectory(rollout: TensorDictBase, key: str) -> torch.Tensor:
+    # the state at reset and after every action: root entries, then the last "next" entry
+    return torch.cat([rollout[key], rollout["next", key][-1:]])
+
+
+def evaluate_policy(
+    env: EnvBase,
+    actor: torch.nn.Module,
+    episodes: int,
+    max_steps: int,
+    expert_joint_pos: np.ndarray | None = None,
+    success_threshold: float = 0.7,
+    keep_frames: bool = True,
+    pixels_key: str = "pixels",
+) -> EvaluationResult:
+    """Runs ``episodes`` rollouts with the deterministic (noise-free) ``actor``.
+
+    Args:
+        env (EnvBase): an unbatched pour env with ``"beads_in_target"`` and ``"joint_pos"`` in
+            its step output (and ``pixels_key`` when ``keep_frames``).
+        actor (nn.Module): the policy; exploration modules inside it are switched off by
+            ``ExplorationType.DETERMINISTIC``.
+        episodes (int): number of rollouts.
+        max_steps (int): steps per rollout at most (a done ends it earlier).
+        expert_joint_pos (np.ndarray, optional): ``[T_e, J]`` expert joint trajectory for the
+            joint distance; ``None`` leaves the distance out.
+        success_threshold (float): bead fraction for an episode to count as a success.
+        keep_frames (bool): keep the first episode's frames ``uint8 [T+1, H, W, 3]``.
+        pixels_key (str): where the frames are.
+    """
+    if episodes < 1:
+        raise ValueError(f"eval episodes must be >= 1, got {episodes}")
+    returns, beads, distances, frames = [], [], [], None
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for episode in tqdm.trange(episodes, desc="eval", leave=False):
+            rollout = env.rollout(max_steps, actor, break_when_any_done=True)
+            returns.append(float(rollout["next", "reward"].sum()))
+            beads.append(float(rollout["next", "beads_in_target"][-1]))
+            if expert_joint_pos is not None:
+                joints = _trajectory(rollout, "joint_pos").numpy()
+                distances.append(joint_trajectory_distance(joints, expert_joint_pos))
+            if keep_frames and episode == 0:
+                frames = _trajectory(rollout, pixels_key).numpy()
+    return EvaluationResult(
+        returns=returns,
+        beads_in_target=beads,
+        joint_distances=distances if expert_joint_pos is not None else None,
+        success_threshold=success_threshold,
+        frames=frames,
+    )
+
+
+def _resize(frames: np.ndarray, height: int) -> np.ndarray:
+    if frames.shape[1] == height:
+        return frames
+    width = round(frames.shape[2] * height / frames.shape[1])
+    return np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in frames])
+
+
+def write_side_by_side_video(
+    agent_frames: np.ndarray,
+    expert_frames: np.ndarray,
+    path: str | os.PathLike,
+    fps: float = 20.0,
+    labels: Sequence[str] = ("agent", "expert"),
+) -> Path:
+    """Writes an mp4 (OpenCV, mp4v) of the agent's frames left of the expert's, time-aligned.
+
+    Frame ``t`` shows agent frame ``t`` next to expert frame ``min(t, T_e - 1)``, as the reward
+    compares them; the video lasts the agent's episode. Both are scaled to the agent's height.
+    The file is written under a temporary name and renamed when complete.
+
+    Args:
+        agent_frames: ``uint8 [T, H, W, 3]`` RGB.
+        expert_frames: ``uint8 [T_e, H', W', 3]`` RGB.
+        path: the ``.mp4`` to write.
+        fps: frame rate of the video.
+        labels: captions drawn on the left and right halves.
+    """
+    for name, frames in (("agent_frames", agent_frames), ("expert_frames", expert_frames)):
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or not len(frames):
+            raise ValueError(
+                f"{name} must be non-empty uint8 [T, H, W, 3]; got {frames.dtype} {frames.shape}"
+            )
+    height = agent_frames.shape[1]
+    expert_frames = _resize(expert_frames, height)
+    index = np.minimum(np.arange(len(agent_frames)), len(expert_frames) - 1)
+    video = np.concatenate([agent_frames, expert_frames[index]], axis=2)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
+    os.close(fd)
+    writer = cv2.VideoWriter(
+        tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (video.shape[2], video.shape[1])
+    )
+    if not writer.isOpened():
+        os.unlink(tmp)
+        raise RuntimeError(f"OpenCV cannot open an mp4v writer for {tmp}")
+    scale = max(height / 256, 0.25)
+    for frame in video:
+        bgr = np.ascontiguousarray(frame[..., ::-1])
+        for k, label in enumerate(labels):
+            x = k * agent_frames.shape[2] + 2
+            cv2.putText(bgr, label, (x, max(int(12 * scale * 2), 8)), cv2.FONT_HERSHEY_SIMPLEX,
+                        scale, (255, 255, 255), 1, cv2.LINE_AA)
+        writer.write(bgr)
+    writer.release()
+    os.replace(tmp, path)
+    return path

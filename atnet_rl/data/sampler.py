@@ -1,0 +1,164 @@
+"""Time-contrastive batches: the same instant seen from two views (multi-view TCN, N-pairs).
+
+Batch ``step`` is drawn from a ``torch.Generator`` seeded with ``(seed, step)`` alone, so a batch
+does not depend on the ones before it: iterating twice gives the same stream, and a resumed run
+continues with :meth:`TimeContrastiveSampler.iterate` from its step.
+
+One batch (REFERENCE 2): ``S`` distinct sequences; in each, a window of ``window`` consecutive
+frames at a uniformly random start, and ``K`` distinct time steps in it; per pair an anchor view
+at random and a positive view drawn from the other views. Labels are ``0 .. N-1`` (N = S*K), so
+they are unique across the whole batch. With ``augment`` each of the 2N images is augmented on its
+own (:class:`atnet_rl.data.augment.TCNAugmentation`).
+
+Examples:
+    >>> ds = MultiViewVideos("runs/demos", split="train")  # doctest: +SKIP
+    >>> batch = next(iter(TimeContrastiveSampler(ds, 2, 16)))  # doctest: +SKIP
+    >>> batch["anchor"].shape, batch["labels"][:3]  # doctest: +SKIP
+    (torch.Size([32, 3, 64, 64]), tensor([0, 1, 2]))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import torch
+
+from atnet_rl.data.augment import TCNAugmentation
+from atnet_rl.data.videos import MultiViewVideos, frames_to_tensor
+
+# Mixes (seed, step) into one 63-bit generator seed; a large odd multiplier keeps streams apart.
+_STEP_MIX = 0x9E3779B97F4A7C15
+
+
+def _gather(views: list[torch.Tensor], view: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
+    """Frames ``views[view[j]][time[j]]`` stacked, without copying whole views."""
+    out = torch.empty((len(view), *views[0].shape[1:]), dtype=views[0].dtype)
+    for v, frames in enumerate(views):
+        mask = view == v
+        out[mask] = frames[time[mask]]
+    return out
+
+
+class TimeContrastiveSampler:
+    """An infinite, seeded iterable of multi-view time-contrastive batches.
+
+    Args:
+        dataset: the videos; every sequence needs at least ``steps_per_sequence`` frames and
+            two views.
+        sequences_per_batch: ``S``, distinct sequences per batch (at most ``len(dataset)``).
+        steps_per_sequence: ``K``, distinct time steps per sequence.
+        augment: apply ``augmentation`` to every image.
+        seed: seeds every random choice (sequences, window, times, views, augmentation).
+        window: TCN draws the K steps from a window of this many consecutive frames (580).
+        augmentation: the augmentation to use when ``augment``; TCN's defaults if None.
+
+    Yields:
+        dicts with ``anchor`` and ``positive`` float ``[N, 3, S, S]`` in [0, 1], ``labels``
+        ``[N]`` (0..N-1), and ``sequence``, ``time``, ``anchor_view``, ``positive_view`` ``[N]``
+        (long): where each pair came from.
+
+    Examples:
+        >>> sampler = TimeContrastiveSampler(ds, 2, 16, seed=0)  # doctest: +SKIP
+        >>> batch = sampler.batch(0)  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        dataset: MultiViewVideos,
+        sequences_per_batch: int = 2,
+        steps_per_sequence: int = 16,
+        augment: bool = True,
+        seed: int = 0,
+        window: int = 580,
+        augmentation: TCNAugmentation | None = None,
+    ):
+        if not 1 <= sequences_per_batch <= len(dataset):
+            raise ValueError(
+                f"sequences_per_batch must be in [1, {len(dataset)}] (the dataset size), got "
+                f"{sequences_per_batch}"
+            )
+        if steps_per_sequence < 1 or window < steps_per_sequence:
+            raise ValueError(
+                f"need 1 <= steps_per_sequence <= window, got {steps_per_sequence} and {window}"
+            )
+        for i in range(len(dataset)):
+            if dataset.num_views(i) < 2:
+                raise ValueError(f"sequence {dataset.names[i]!r} has one view, two are needed")
+            if dataset.length(i) < steps_per_sequence:
+                raise ValueError(
+                    f"sequence {dataset.names[i]!r} has {dataset.length(i)} frames, fewer than "
+                    f"steps_per_sequence={steps_per_sequence}"
+                )
+        self.dataset = dataset
+        self.sequences_per_batch = sequences_per_batch
+        self.steps_per_sequence = steps_per_sequence
+        self.augment = augment
+        self.seed = seed
+        self.window = window
+        self.augmentation = augmentation if augmentation is not None else TCNAugmentation()
+
+    @property
+    def batch_size(self) -> int:
+        """Pairs per batch, ``N = S * K``."""
+        return self.sequences_per_batch * self.steps_per_sequence
+
+    def generator(self, step: int) -> torch.Generator:
+        """The generator batch ``step`` draws from."""
+        return torch.Generator().manual_seed((self.seed * _STEP_MIX + step) % 2**63)
+
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
+        return self.iterate(0)
+
+    def iterate(self, start: int = 0) -> Iterator[dict[str, torch.Tensor]]:
+        """Batches ``start``, ``start + 1``, ... (forever)."""
+        step = start
+        while True:
+            yield self.batch(step)
+            step += 1
+
+    def batch(self, step: int) -> dict[str, torch.Tensor]:
+        """Batch number ``step`` of this sampler's stream."""
+        g = self.generator(step)
+        ds, k = self.dataset, self.steps_per_sequence
+        chosen = torch.randperm(len(ds), generator=g)[: self.sequences_per_batch].tolist()
+        anchors, positives, sequences, times, anchor_views, positive_views = [], [], [], [], [], []
+        for index in chosen:
+            views = ds.views(index)  # decodes first, so the length below is exact
+            length = views[0].shape[0]
+            if length < k:
+                raise ValueError(
+                    f"sequence {ds.names[index]!r} has {length} decoded frames, fewer than "
+                    f"steps_per_sequence={k}"
+                )
+            span = min(self.window, length)
+            start = int(torch.randint(length - span + 1, (1,), generator=g))
+            t = start + torch.randperm(span, generator=g)[:k]
+            num_views = len(views)
+            a = torch.randint(num_views, (k,), generator=g)
+            p = (a + 1 + torch.randint(num_views - 1, (k,), generator=g)) % num_views
+            anchors.append(_gather(views, a, t))
+            positives.append(_gather(views, p, t))
+            sequences.append(torch.full((k,), index, dtype=torch.long))
+            times.append(t)
+            anchor_views.append(a)
+            positive_views.append(p)
+        anchor = frames_to_tensor(torch.cat(anchors))
+        positive = frames_to_tensor(torch.cat(positives))
+        if self.augment:
+            both = self.augmentation(torch.cat([anchor, positive]), g)
+            anchor, positive = both[: len(anchor)], both[len(anchor) :]
+        return {
+            "anchor": anchor,
+            "positive": positive,
+            "labels": torch.arange(self.batch_size),
+            "sequence": torch.cat(sequences),
+            "time": torch.cat(times),
+            "anchor_view": torch.cat(anchor_views),
+            "positive_view": torch.cat(positive_views),
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(sequences={len(self.dataset)}, S={self.sequences_per_batch}, "
+            f"K={self.steps_per_sequence}, augment={self.augment}, seed={self.seed})"
+        )

@@ -1,0 +1,404 @@
+"""Prioritised combined experience replay for TorchRL replay buffers.
+
+Proportional prioritised replay (Schaul et al. 2015) plus Combined Experience Replay (Zhang &
+Sutton 2017): every sampled batch holds the newest transition of each environment. The sampler
+is a :class:`~torchrl.data.replay_buffers.PrioritizedSampler` subclass, so its sum/min segment
+trees, priority updates and state (``state_dict`` / ``dumps``) are TorchRL's own.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import PrioritizedSampler
+from torchrl.data.replay_buffers.storages import Storage
+
+Layout = Literal["env_major", "time_major"]
+LAYOUTS: tuple[str, ...] = ("env_major", "time_major")
+STORAGES: tuple[str, ...] = ("lazy_tensor", "lazy_memmap")
+_NEWEST_FILE = "cer_metadata.json"
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+
+
+def _check_non_negative(name: str, value: float) -> None:
+    # `not value >= 0` also rejects NaN
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(f"{name} must be a finite float >= 0, got {value!r}")
+
+
+class PrioritizedCombinedSampler(PrioritizedSampler):
+    r"""Proportional prioritised sampler that puts the newest transition of each env in every batch.
+
+    Proportional part (Schaul et al. 2015): item ``i`` is drawn with probability
+    :math:`P(i) = p_i^\alpha / \sum_j p_j^\alpha` with :math:`p_i = |\delta_i| + \epsilon`, where
+    :math:`\delta_i` is the value stored under ``priority_key`` (``"td_error"``). Its importance
+    weight is :math:`w_i = (N P(i))^{-\beta} / \max_j (N P(j))^{-\beta} = (p_i^\alpha /
+    \min_j p_j^\alpha)^{-\beta}`, the max taken over the whole buffer as TorchRL does, so every
+    weight lies in (0, 1]. Items written to the buffer enter with the largest priority seen so far
+    (1.0 before any update): TorchRL's writer calls :meth:`mark_update` on every write.
+
+    Combined part (Zhang & Sutton 2017): the buffer tells the sampler the storage indices of each
+    write through :meth:`extend` (and :meth:`add`), called by ``ReplayBuffer.extend`` right after
+    the writer stored the data. The sampler keeps the index of the newest transition of each of
+    the ``num_envs`` envs and puts them, in env order, in place of the **last** ``num_envs``
+    entries of every batch (the batch keeps the requested size). Which item of a write is the
+    newest of each env depends on how the collector's ``[num_envs, T]`` batch was flattened:
+
+    - ``layout="env_major"`` (default): ``data.reshape(-1)`` of a TorchRL collector batch, whose
+      time dimension is the last one; the newest of env ``e`` is item ``e * T + T - 1``.
+    - ``layout="time_major"``: a ``[T, num_envs]`` batch flattened; the newest are the last
+      ``num_envs`` items.
+
+    A write must hold a multiple of ``num_envs`` items. A single :meth:`add` counts as one step
+    of the envs in turn: the last ``num_envs`` added indices are the newest ones. Before the first
+    write no index is forced.
+
+    Weight of the forced samples: the weight they would have if they had been drawn
+    proportionally, :math:`(p_i^\alpha / \min_j p_j^\alpha)^{-\beta}`, the same formula as every
+    other entry of the batch. Reasons: a transition's weight then depends on its priority alone,
+    not on how it got into the batch; it never exceeds 1, so a new item (which carries the max
+    priority, hence the smallest weight) cannot dominate the gradient the way a weight of 1.0
+    would when priorities spread over orders of magnitude; and with ``alpha=0`` every weight is
+    1, which is exactly Zhang & Sutton's uniform CER.
+
+    Draws use ``torch.rand`` with the buffer's generator when it has one, else torch's global
+    generator, so ``torch.manual_seed`` makes sampling reproducible (TorchRL's own sampler falls
+    back to NumPy's global RNG). Priorities that are NaN or inf raise ``ValueError``.
+
+    Args:
+        max_capacity (int): the storage capacity (number of transitions).
+        alpha (float): priority exponent, >= 0 (0 is uniform sampling).
+        beta (float): importance-sampling exponent, >= 0 (0 turns the correction off).
+        eps (float, optional): added to ``|td_error|``, > 0, so no item has zero priority.
+            Defaults to ``1e-6``.
+        num_envs (int, optional): number of envs whose newest transition is forced into every
+            batch. Defaults to ``1``.
+        layout (str, optional): ``"env_major"`` or ``"time_major"``, the order of the flattened
+            writes (see above). Defaults to ``"env_major"``.
+        priority_key (str, optional): the key the priorities are read from; used in error
+            messages. Defaults to ``"td_error"``.
+        dtype (torch.dtype, optional): dtype of the segment trees. Defaults to ``torch.float``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> sampler = PrioritizedCombinedSampler(100, alpha=0.6, beta=0.4, num_envs=2)
+        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler,
+        ...                             priority_key="td_error", batch_size=8)
+        >>> # a collector batch of 2 envs x 5 steps, flattened env-major
+        >>> _ = rb.extend(TensorDict({"obs": torch.arange(10.0)}, [10]))
+        >>> rb.sample()["index"][-2:]
+        tensor([4, 9])
+    """
+
+    def __init__(
+        self,
+        max_capacity: int,
+        alpha: float,
+        beta: float,
+        eps: float = 1e-6,
+        num_envs: int = 1,
+        layout: Layout = "env_major",
+        priority_key: str = "td_error",
+        dtype: torch.dtype = torch.float,
+    ) -> None:
+        _check_int("max_capacity", max_capacity, 1)
+        _check_int("num_envs", num_envs, 1)
+        if num_envs > max_capacity:
+            raise ValueError(
+                f"num_envs ({num_envs}) must not exceed max_capacity ({max_capacity}): the newest "
+                "transition of every env must fit in the storage"
+            )
+        _check_non_negative("alpha", alpha)
+        _check_non_negative("beta", beta)
+        if not eps > 0:
+            raise ValueError(f"eps must be > 0 so that no priority is zero, got {eps!r}")
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+        # CPU trees always: `sample` reads them on the host, whatever device the storage is on.
+        super().__init__(max_capacity, alpha, beta, eps=eps, dtype=dtype, device="cpu")
+        self.num_envs = num_envs
+        self.layout = layout
+        self.priority_key = priority_key
+        self._set_newest(torch.full((num_envs,), -1, dtype=torch.long))
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(alpha={self._alpha}, beta={self._beta}, eps={self._eps}, "
+            f"num_envs={self.num_envs}, layout={self.layout!r})"
+        )
+
+    @property
+    def newest_index(self) -> torch.Tensor:
+        """Storage index of the newest transition of each env, ``[num_envs]``; -1: none yet."""
+        return self._newest.clone()
+
+    def add(self, index: int | torch.Tensor) -> None:
+        super().add(index)
+        index = torch.as_tensor(index, dtype=torch.long).reshape(-1)
+        if index.numel() != 1:
+            raise ValueError(
+                f"{type(self).__name__} needs a 1-D storage; add() got index {index.tolist()}"
+            )
+        self._set_newest(torch.cat([self._newest[1:], index]))
+
+    def extend(self, index: torch.Tensor | tuple) -> None:
+        super().extend(index)
+        if not isinstance(index, torch.Tensor) or index.ndim != 1:
+            raise ValueError(
+                f"{type(self).__name__} needs a 1-D storage with a flat batch of transitions; "
+                f"extend() got index {index!r}"
+            )
+        count = index.numel()
+        if count == 0:
+            return
+        if count % self.num_envs:
+            raise ValueError(
+                f"a write of {count} transitions is not a multiple of num_envs={self.num_envs}; "
+                f"extend the buffer with a flattened [num_envs, T] ({self.layout}) batch"
+            )
+        index = index.to("cpu", torch.long)
+        if self.layout == "env_major":
+            self._set_newest(index.view(self.num_envs, -1)[:, -1].clone())
+        else:
+            self._set_newest(index.view(-1, self.num_envs)[-1].clone())
+
+    def _empty(self) -> None:
+        super()._empty()
+        self._set_newest(torch.full((self.num_envs,), -1, dtype=torch.long))
+
+    def _set_newest(self, newest: torch.Tensor) -> None:
+        self._newest = newest
+        # what `sample` forces: the envs that have written at least once, kept ready per write
+        self._forced = newest[newest >= 0]
+
+    def update_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None = None,
+    ) -> None:
+        """Sets the priorities at ``index`` to ``|priority|`` (then ``+ eps``, ``** alpha``).
+
+        Args:
+            index (int or torch.Tensor): storage indices; -1 entries are skipped (TorchRL's rule).
+            priority (float or torch.Tensor): new priorities, one per index or a scalar.
+
+        Keyword Args:
+            storage (Storage, optional): passed on to ``PrioritizedSampler.update_priority``.
+
+        Raises:
+            ValueError: if any priority is NaN or inf; nothing is updated then.
+        """
+        priority = torch.as_tensor(priority).detach()
+        if not torch.isfinite(priority).all():
+            bad = int((~torch.isfinite(priority)).sum())
+            raise ValueError(
+                f"{bad} of {priority.numel()} priorities under "
+                f"{self.priority_key!r} are NaN or inf; the loss diverged or wrote a bad "
+                f"{self.priority_key!r} into the batch"
+            )
+        super().update_priority(index, priority.abs(), storage=storage)
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        """Draws ``batch_size`` indices: proportional draws, then the newest index of each env.
+
+        Args:
+            storage (Storage): the buffer's 1-D storage.
+            batch_size (int): total number of indices, forced ones included.
+
+        Returns:
+            ``(index [batch_size], {"priority_weight": [batch_size]})``.
+        """
+        if storage.ndim != 1:
+            raise ValueError(
+                f"{type(self).__name__} needs a 1-D storage, got one of shape {storage.shape}"
+            )
+        size = len(storage)
+        if size == 0:
+            raise RuntimeError("Cannot sample from an empty storage.")
+        forced = self._forced
+        if batch_size < forced.numel():
+            raise ValueError(
+                f"batch_size ({batch_size}) is smaller than the {forced.numel()} newest "
+                f"transitions (num_envs={self.num_envs}) that every batch must hold"
+            )
+        if forced.numel() and int(forced.max()) >= size:
+            raise RuntimeError(
+                f"newest indices {forced.tolist()} lie beyond the {size} stored items: the "
+                "storage was changed without the sampler seeing the writes"
+            )
+        p_sum = self._sum_tree.query(0, size)
+        p_min = self._min_tree.query(0, size)
+        if p_sum <= 0 or p_min <= 0:
+            raise RuntimeError(
+                f"priorities of the {size} stored items must be > 0, got sum {p_sum}, min {p_min}"
+            )
+        # float64 mass: float32 would leave only a few levels per item in a 1e6-item tree
+        mass = torch.rand(batch_size - forced.numel(), dtype=torch.float64, generator=self._rng)
+        drawn = torch.from_numpy(self._sum_tree.scan_lower_bound((mass * p_sum).numpy()))
+        index = torch.cat([drawn.clamp_max_(size - 1), forced])
+        tree_value = self._tree_value(index)
+        zero = tree_value == 0
+        while zero.any():
+            # a slot that never got a priority (0 in the sum tree, ignored by the min tree) was
+            # hit: step back to a written one, as TorchRL does. Written slots, the forced ones
+            # included, always hold a priority > 0.
+            index = torch.where(zero, index - 1, index)
+            if (index < 0).any():
+                raise RuntimeError("no slot with a priority > 0 found below a sampled index")
+            tree_value = self._tree_value(index)
+            zero = tree_value == 0
+        weight = torch.pow(tree_value / p_min, -self._beta)
+        return index, {"priority_weight": weight}
+
+    def _tree_value(self, index: torch.Tensor) -> torch.Tensor:
+        # the tree returns a 0-d tensor for a one-element index
+        return torch.as_tensor(self._sum_tree[index]).reshape(-1)
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["_newest"] = self._newest.clone()
+        state["_num_envs"] = self.num_envs
+        state["_layout"] = self.layout
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self._check_loaded(state_dict.get("_num_envs"), state_dict.get("_layout"), "state_dict")
+        super().load_state_dict(state_dict)
+        self._set_newest(state_dict["_newest"].clone().to(torch.long))
+
+    def dumps(self, path: str | Path) -> None:
+        super().dumps(path)
+        metadata = {"newest": self._newest.tolist(), "num_envs": self.num_envs,
+                    "layout": self.layout}
+        with open(Path(path).absolute() / _NEWEST_FILE, "w") as file:
+            json.dump(metadata, file)
+
+    def loads(self, path: str | Path) -> None:
+        file_path = Path(path).absolute() / _NEWEST_FILE
+        if not file_path.exists():
+            raise ValueError(
+                f"{file_path} is missing: {path} was not written by "
+                f"{type(self).__name__}.dumps (a plain PrioritizedSampler dump has no CER state)"
+            )
+        with open(file_path) as file:
+            metadata = json.load(file)
+        self._check_loaded(metadata.get("num_envs"), metadata.get("layout"), str(file_path))
+        super().loads(path)
+        self._set_newest(torch.as_tensor(metadata["newest"], dtype=torch.long))
+
+    def _check_loaded(self, num_envs: Any, layout: Any, source: str) -> None:
+        if num_envs != self.num_envs or layout != self.layout:
+            raise ValueError(
+                f"{source} holds CER state for num_envs={num_envs}, layout={layout!r}; this "
+                f"sampler has num_envs={self.num_envs}, layout={self.layout!r}"
+            )
+
+
+def make_replay_buffer(
+    capacity: int,
+    batch_size: int,
+    alpha: float = 0.6,
+    beta: float = 0.4,
+    eps: float = 1e-6,
+    num_envs: int = 1,
+    device: str | torch.device = "cpu",
+    storage: Literal["lazy_tensor", "lazy_memmap"] = "lazy_tensor",
+    layout: Layout = "env_major",
+    scratch_dir: str | Path | None = None,
+    generator: torch.Generator | None = None,
+) -> TensorDictReplayBuffer:
+    r"""Builds a prioritised combined replay buffer ready for ``torchrl.objectives.DDPGLoss``.
+
+    The buffer is a ``TensorDictReplayBuffer`` with ``priority_key="td_error"`` and a
+    :class:`PrioritizedCombinedSampler`. Every ``rb.sample()`` returns ``batch_size`` transitions
+    with an ``"index"`` and a ``"priority_weight"`` entry; DDPGLoss weights its losses by
+    ``"priority_weight"`` and writes ``"td_error"`` into the batch, and
+    ``rb.update_tensordict_priority(batch)`` then sets the new priorities (in TorchRL 0.14.1
+    ``rb.update_priority(batch)`` raises a ``TypeError``: it wants ``(index, priority)``).
+    Prefetching is off: a prefetched batch is drawn before the newest data is written, which
+    would defeat CER.
+
+    Note that DDPGLoss writes the *squared* TD error under ``"td_error"``, so with it the
+    priority is :math:`\delta^2 + \epsilon` and ``alpha`` acts on :math:`\delta^2`:
+    ``alpha=0.3`` gives Schaul et al.'s :math:`|\delta|^{0.6}` (up to ``eps``).
+
+    Extend the buffer with the collector's batch flattened, ``rb.extend(data.reshape(-1))``
+    (``layout="env_major"``); see :class:`PrioritizedCombinedSampler`.
+
+    Args:
+        capacity (int): maximum number of transitions, >= 1.
+        batch_size (int): transitions per ``rb.sample()``, in ``[num_envs, capacity]``.
+        alpha (float, optional): priority exponent, >= 0. Defaults to ``0.6``.
+        beta (float, optional): importance-sampling exponent, >= 0. Anneal it through
+            ``rb.sampler.beta``. Defaults to ``0.4``.
+        eps (float, optional): added to ``|td_error|``, > 0. Defaults to ``1e-6``.
+        num_envs (int, optional): parallel envs whose newest transition is in every batch.
+            Defaults to ``1``.
+        device (str or torch.device, optional): device of the stored tensors (the priority trees
+            stay on the CPU). Defaults to ``"cpu"``.
+        storage (str, optional): ``"lazy_tensor"`` (``LazyTensorStorage``, in memory) or
+            ``"lazy_memmap"`` (``LazyMemmapStorage``, memory-mapped files, for image
+            transitions that do not fit in RAM). Defaults to ``"lazy_tensor"``.
+        layout (str, optional): ``"env_major"`` or ``"time_major"``, how writes are flattened.
+            Defaults to ``"env_major"``.
+        scratch_dir (str or Path, optional): directory of the memory-mapped files
+            (``storage="lazy_memmap"`` only). Defaults to a temporary directory.
+        generator (torch.Generator, optional): RNG for sampling; ``None`` uses torch's global
+            generator (seeded by ``torch.manual_seed``).
+
+    Returns:
+        TensorDictReplayBuffer: the buffer; ``rb.sampler`` is the PrioritizedCombinedSampler.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> rb = make_replay_buffer(capacity=1000, batch_size=32, num_envs=2)
+        >>> data = TensorDict({"observation": torch.randn(2, 10, 3)}, [2, 10])  # [envs, time]
+        >>> index = rb.extend(data.reshape(-1))
+        >>> batch = rb.sample()
+        >>> batch["index"][-2:].tolist()
+        [9, 19]
+        >>> batch["td_error"] = torch.rand(32)  # DDPGLoss writes this
+        >>> rb.update_tensordict_priority(batch)
+    """
+    _check_int("capacity", capacity, 1)
+    _check_int("batch_size", batch_size, 1)
+    if batch_size > capacity:
+        raise ValueError(f"batch_size ({batch_size}) must not exceed capacity ({capacity})")
+    _check_int("num_envs", num_envs, 1)
+    if num_envs > batch_size:
+        raise ValueError(
+            f"num_envs ({num_envs}) must not exceed batch_size ({batch_size}): every batch holds "
+            "the newest transition of each env"
+        )
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    if scratch_dir is not None and storage != "lazy_memmap":
+        raise ValueError(f"scratch_dir is only used with storage='lazy_memmap', got {storage!r}")
+    if storage == "lazy_tensor":
+        store = LazyTensorStorage(capacity, device=device)
+    else:
+        store = LazyMemmapStorage(capacity, scratch_dir=scratch_dir, device=device)
+    sampler = PrioritizedCombinedSampler(
+        capacity, alpha, beta, eps=eps, num_envs=num_envs, layout=layout, priority_key="td_error"
+    )
+    return TensorDictReplayBuffer(
+        storage=store,
+        sampler=sampler,
+        priority_key="td_error",
+        batch_size=batch_size,
+        prefetch=None,
+        generator=generator,
+    )

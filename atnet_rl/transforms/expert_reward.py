@@ -1,0 +1,237 @@
+"""``ExpertAlignmentReward``: reward = minus the distance to the expert video's embedding at t."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from atnet_rl.transforms.embedding import ATNetEmbedding
+
+# Frames embedded per forward pass when building an expert trajectory from a video.
+_EMBED_CHUNK = 64
+
+
+class ExpertAlignmentReward(Transform):
+    """Rewards the agent for looking like the expert video at the same time step.
+
+    The reward of the paper (Section II-C), ``R_t = -scale * ||e_t - E[min(t, T-1)]||_2``, where
+    ``E`` is the expert trajectory ``[T, D]`` (the embeddings of one expert video's frames) and
+    ``e_t`` the embedding of the observation after the agent's ``t``-th action.
+
+    Time index: ``t`` is the ``step_key`` entry of the step output, i.e. ``("next",
+    "step_count")`` as :class:`~torchrl.envs.StepCounter` writes it: ``0`` after reset, ``t``
+    after the ``t``-th action. So the first action's reward compares with expert frame ``1``
+    (frame ``0`` of an expert video is its reset frame, frame ``k`` the one after its ``k``-th
+    action). Once ``t >= T`` the target stays the last expert frame.
+
+    Options:
+
+    - ``window=w``: the distance is the smallest over the expert frames ``c-w .. c+w`` (clipped
+      to ``[0, T-1]``) with ``c = min(t, T-1)``; it forgives an agent that is a few steps early
+      or late. ``w=0`` is the plain rule.
+    - ``normalize=True``: the distance is divided by the expert's own mean step distance
+      ``mean_k ||E[k+1] - E[k]||`` (computed once), so ``-1`` means "one typical expert step
+      away" whatever the embedding's scale.
+
+    In a :class:`~torchrl.envs.TransformedEnv` the transforms run in order on each step output,
+    so :class:`~torchrl.envs.StepCounter` and the embedding transform must come before this one.
+    The reward is written at step only (there is none at reset); it replaces the env's
+    ``out_key`` entry and the reward spec declares it as ``Unbounded(float32, [*batch, 1])``.
+
+    The expert trajectory is a registered buffer (``.to(device)`` moves it, ``state_dict`` holds
+    it) and never enters the tensordict, so nothing undeclared appears in a rollout and
+    :func:`~torchrl.envs.utils.check_env_specs` passes.
+
+    :meth:`forward` relabels replay-buffer samples: it reads ``("next", in_key)`` and
+    ``("next", step_key)`` and writes ``("next", out_key)`` (the layout a collector produces).
+
+    Args:
+        expert (Tensor): the expert trajectory, ``[T, D]`` float.
+        in_key (NestedKey): the embedding entry. Defaults to ``"atnet_embedding"``.
+        step_key (NestedKey): the step counter entry. Defaults to ``"step_count"``.
+        out_key (NestedKey): the reward entry. Defaults to ``"reward"``.
+        scale (float): the reward multiplier. Defaults to ``1.0``.
+        window (int): the time tolerance ``w`` in steps (see above). Defaults to ``0``.
+        normalize (bool): divide by the expert's mean step distance. Defaults to ``False``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> reward = ExpertAlignmentReward(torch.tensor([[0.0, 0.0], [3.0, 4.0]]))
+        >>> step = TensorDict(atnet_embedding=torch.zeros(2), step_count=torch.tensor([1]))
+        >>> reward(TensorDict(next=step))["next", "reward"]
+        tensor([-5.])
+    """
+
+    def __init__(
+        self,
+        expert: torch.Tensor,
+        in_key: NestedKey = "atnet_embedding",
+        step_key: NestedKey = "step_count",
+        out_key: NestedKey = "reward",
+        scale: float = 1.0,
+        window: int = 0,
+        normalize: bool = False,
+    ):
+        if not isinstance(expert, torch.Tensor) or expert.ndim != 2 or expert.shape[0] < 1:
+            shape = tuple(expert.shape) if isinstance(expert, torch.Tensor) else type(expert)
+            raise ValueError(f"expert must be a [T, D] tensor with T >= 1; got {shape}")
+        if not expert.is_floating_point():
+            raise ValueError(f"expert must be a floating-point tensor; got dtype {expert.dtype}")
+        if not torch.isfinite(expert).all():
+            raise ValueError("expert contains NaN or infinite values")
+        if int(window) != window or window < 0:
+            raise ValueError(f"window must be a non-negative integer; got {window}")
+        super().__init__(in_keys=[in_key, step_key], out_keys=[out_key])
+        self.in_key, self.step_key = self.in_keys
+        self.out_key = self.out_keys[0]
+        self.scale = float(scale)
+        self.window = int(window)
+        self.normalize = normalize
+        expert = expert.detach().to(torch.float32).clone()
+        self.register_buffer("expert", expert)
+        if normalize:
+            if expert.shape[0] < 2:
+                raise ValueError("normalize=True needs an expert of at least 2 frames")
+            step = (expert[1:] - expert[:-1]).norm(dim=-1).mean()
+            if step <= 0:
+                raise ValueError("normalize=True: the expert's frames are all identical")
+            self.register_buffer("expert_step_distance", step)
+        self.register_buffer(
+            "_offsets", torch.arange(-self.window, self.window + 1), persistent=False
+        )
+
+    @classmethod
+    def from_frames(
+        cls, frames: torch.Tensor | np.ndarray, embedding: ATNetEmbedding, **kwargs
+    ) -> ExpertAlignmentReward:
+        """Builds the reward from expert frames ``uint8 [T, H, W, 3]`` (RGB) and ``embedding``.
+
+        The frames go through the same preprocessing and network as the env's observations.
+        """
+        frames = torch.as_tensor(frames)
+        if frames.dtype != torch.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+            raise ValueError(
+                f"expert frames must be uint8 [T, H, W, 3]; got dtype {frames.dtype}, shape "
+                f"{tuple(frames.shape)}"
+            )
+        if frames.shape[0] == 0:
+            raise ValueError("expert frames are empty (T = 0)")
+        with torch.no_grad():
+            expert = torch.cat([embedding.embed(chunk) for chunk in frames.split(_EMBED_CHUNK)])
+        return cls(expert.cpu(), **kwargs)
+
+    @classmethod
+    def from_video(
+        cls, path: str | Path, embedding: ATNetEmbedding, **kwargs
+    ) -> ExpertAlignmentReward:
+        """Builds the reward from every frame of an expert video file (read with OpenCV, as RGB)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"expert video not found: {path}")
+        capture = cv2.VideoCapture(str(path))
+        if not capture.isOpened():
+            raise ValueError(f"cannot open expert video {path}")
+        frames = []
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+        capture.release()
+        if not frames:
+            raise ValueError(f"expert video {path} has no readable frames")
+        return cls.from_frames(np.stack(frames), embedding, **kwargs)
+
+    def _reward(self, embedding: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
+        steps, width = self.expert.shape
+        if embedding.shape[-1] != width:
+            raise ValueError(
+                f"{type(self).__name__}: embedding {self.in_key!r} has width "
+                f"{embedding.shape[-1]}, the expert trajectory has width {width}"
+            )
+        expert = self.expert.to(embedding.device)
+        t = step_count.reshape(embedding.shape[:-1]).to(expert.device).long().clamp(0, steps - 1)
+        index = (t.unsqueeze(-1) + self._offsets.to(expert.device)).clamp(0, steps - 1)
+        distance = (embedding.unsqueeze(-2).float() - expert[index]).norm(dim=-1).amin(-1)
+        if self.normalize:
+            distance = distance / self.expert_step_distance.to(distance.device)
+        return (-self.scale * distance).unsqueeze(-1)
+
+    def _get(self, tensordict: TensorDictBase, key: NestedKey, where: str) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is not None:
+            return value
+        present = sorted(map(str, tensordict.keys(True, True)))
+        if key == self.step_key:
+            raise KeyError(
+                f"{type(self).__name__}: step counter {where}{key!r} not found (keys present: "
+                f"{present}); add torchrl.envs.StepCounter() before this transform"
+            )
+        raise KeyError(
+            f"{type(self).__name__}: embedding {where}{key!r} not found (keys present: {present}); "
+            "put the embedding transform (ATNetEmbedding) before this transform"
+        )
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        embedding = self._get(next_tensordict, self.in_key, "")
+        step_count = self._get(next_tensordict, self.step_key, "")
+        return next_tensordict.set(self.out_key, self._reward(embedding, step_count))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Relabels a replay sample from ``("next", in_key)`` and ``("next", step_key)``."""
+        next_tensordict = tensordict.get("next", None)
+        if not isinstance(next_tensordict, TensorDictBase):
+            raise KeyError(
+                f"{type(self).__name__}: the sample has no 'next' entry (keys present: "
+                f"{sorted(map(str, tensordict.keys()))}); relabelling reads ('next', "
+                f"{self.in_key!r}) and ('next', {self.step_key!r})"
+            )
+        embedding = self._get(next_tensordict, self.in_key, "'next', ")
+        step_count = self._get(next_tensordict, self.step_key, "'next', ")
+        next_tensordict.set(self.out_key, self._reward(embedding, step_count))
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        present = list(observation_spec.keys(True, True))
+        if self.in_key not in present:
+            raise KeyError(
+                f"{type(self).__name__}: embedding {self.in_key!r} is not in the observation spec "
+                f"(keys present: {sorted(map(str, present))}); put the embedding transform "
+                "(ATNetEmbedding) before this transform"
+            )
+        if self.step_key not in present:
+            raise KeyError(
+                f"{type(self).__name__}: step counter {self.step_key!r} is not in the observation "
+                f"spec (keys present: {sorted(map(str, present))}); add torchrl.envs.StepCounter() "
+                "before this transform"
+            )
+        width = observation_spec[self.in_key].shape[-1]
+        if width != self.expert.shape[-1]:
+            raise ValueError(
+                f"{type(self).__name__}: embedding {self.in_key!r} has width {width} in the spec, "
+                f"the expert trajectory has width {self.expert.shape[-1]}"
+            )
+        return observation_spec
+
+    def transform_reward_spec(self, reward_spec: Composite) -> Composite:
+        reward_spec = reward_spec.clone()
+        reward_spec[self.out_key] = Unbounded(
+            shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
+        )
+        return reward_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(expert_frames={self.expert.shape[0]}, "
+            f"width={self.expert.shape[1]}, in_key={self.in_key!r}, step_key={self.step_key!r}, "
+            f"out_key={self.out_key!r}, scale={self.scale}, window={self.window}, "
+            f"normalize={self.normalize})"
+        )

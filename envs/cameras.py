@@ -1,0 +1,122 @@
+"""Cameras of the pour world, after the paper's Fig. 3.
+
+- ``first_person``: fixed, behind and above the robot base, looking over the arm at the table.
+- ``third_person_<i>`` (the *seen* set, used for train/val/test and the policy camera): on a circle
+  around the workspace centre ``WORKSPACE_CENTRE``, facing the robot, at the yaw angles
+  ``SEEN_YAWS`` x distances ``SEEN_DISTANCES``; index ``i = yaw_index * len(SEEN_DISTANCES) +
+  distance_index``. Yaw 0 is the camera on the robot's +x axis (in front of the robot, looking back
+  at it); positive yaw turns counter-clockwise seen from above.
+- ``unseen_<i>`` (held out, for the ``test_unseen`` split): yaws ``UNSEEN_YAWS`` x distances
+  ``UNSEEN_DISTANCES``, between the seen ones, same index rule.
+
+All third-person cameras look down at ``PITCH_DEG`` and share one field of view. Cameras are fixed in
+the world (the robot base offset moves the robot, not the cameras).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+WORKSPACE_CENTRE = (0.36, 0.05, 0.14)
+PITCH_DEG = 35.0
+FOV_DEG = 50.0
+SEEN_YAWS = (20.0, -20.0, 60.0, -60.0)
+SEEN_DISTANCES = (0.85, 0.7, 1.0)
+UNSEEN_YAWS = (0.0, 40.0, -40.0)
+UNSEEN_DISTANCES = (0.775, 0.925)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A pinhole camera: eye and target in world coordinates, vertical field of view (degrees)."""
+
+    name: str
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fov_deg: float = FOV_DEG
+    yaw_deg: float | None = None
+    distance: float | None = None
+
+
+def _orbit(name: str, yaw_deg: float, distance: float) -> CameraSpec:
+    yaw, pitch = math.radians(yaw_deg), math.radians(PITCH_DEG)
+    cx, cy, cz = WORKSPACE_CENTRE
+    eye = (
+        cx + distance * math.cos(pitch) * math.cos(yaw),
+        cy + distance * math.cos(pitch) * math.sin(yaw),
+        cz + distance * math.sin(pitch),
+    )
+    return CameraSpec(name, eye, WORKSPACE_CENTRE, FOV_DEG, yaw_deg, distance)
+
+
+def _grid(prefix: str, yaws: tuple[float, ...], distances: tuple[float, ...]) -> list[CameraSpec]:
+    return [
+        _orbit(f"{prefix}_{i * len(distances) + j}", yaw, dist)
+        for i, yaw in enumerate(yaws)
+        for j, dist in enumerate(distances)
+    ]
+
+
+_FIRST_PERSON_SPEC = CameraSpec("first_person", (-0.3, -0.2, 1.0), (0.45, 0.05, 0.05), 50.0)
+_SEEN = _grid("third_person", SEEN_YAWS, SEEN_DISTANCES)
+_UNSEEN = _grid("unseen", UNSEEN_YAWS, UNSEEN_DISTANCES)
+
+CAMERAS: dict[str, CameraSpec] = {c.name: c for c in [_FIRST_PERSON_SPEC, *_SEEN, *_UNSEEN]}
+FIRST_PERSON: list[str] = [_FIRST_PERSON_SPEC.name]
+SEEN_CAMERAS: list[str] = [c.name for c in _SEEN]
+UNSEEN_CAMERAS: list[str] = [c.name for c in _UNSEEN]
+
+
+def camera_spec(name: str) -> CameraSpec:
+    """The spec of a named camera; KeyError listing the valid names otherwise."""
+    try:
+        return CAMERAS[name]
+    except KeyError:
+        raise KeyError(f"unknown camera {name!r}; expected one of {sorted(CAMERAS)}") from None
+
+
+class CameraRenderer:
+    """Renders named cameras of one pybullet client with TinyRenderer (no shadows, no masks).
+
+    Args:
+        bc: the pybullet client.
+        width: image width in pixels.
+        height: image height in pixels.
+    """
+
+    def __init__(self, bc: BulletClient, width: int, height: int) -> None:
+        self._bc = bc
+        self.width = width
+        self.height = height
+        self._matrices: dict[str, tuple[list[float], list[float]]] = {}
+
+    def _view_projection(self, name: str) -> tuple[list[float], list[float]]:
+        if name not in self._matrices:
+            spec = camera_spec(name)
+            view = self._bc.computeViewMatrix(spec.eye, spec.target, (0.0, 0.0, 1.0))
+            proj = self._bc.computeProjectionMatrixFOV(
+                spec.fov_deg, self.width / self.height, 0.05, 6.0
+            )
+            self._matrices[name] = (view, proj)
+        return self._matrices[name]
+
+    def render(self, name: str) -> np.ndarray:
+        """uint8 [height, width, 3] RGB image from camera ``name``."""
+        view, proj = self._view_projection(name)
+        _, _, rgba, _, _ = self._bc.getCameraImage(
+            self.width,
+            self.height,
+            view,
+            proj,
+            renderer=pybullet.ER_TINY_RENDERER,
+            shadow=0,
+            lightDirection=(0.4, -0.3, 1.0),
+            flags=pybullet.ER_NO_SEGMENTATION_MASK,
+        )
+        image = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
+        return np.ascontiguousarray(image[:, :, :3])

@@ -1,0 +1,115 @@
+# DDPG on the pour world with an AT-Net (or TCN) expert-alignment reward (paper Section II-C).
+# Every key is overridable: `python recipes/ddpg_pour.py collector.total_frames=2000 seed=3`;
+# `preset=paper` applies the `presets.paper` block below (then the other overrides).
+# Defaults: the whole pipeline in about a quarter of an hour on two CPU cores.
+
+seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
+compare: false              # true: also run the same job with the TCN embedding; one figure for both
+
+run:
+  root: runs/ddpg_pour      # runs land in <root>/<name>/ (and <root>/<name>_tcn in compare mode)
+  name: default             # run name; re-running with the same name resumes or reuses it
+  checkpoint_every_frames: 2000  # write the agent checkpoint every so many collected frames
+
+env:
+  image_size: 64            # policy camera resolution in px; must equal the embedding's image size
+  policy_camera: third_person_0  # a SEEN third-person camera (envs.SEEN_CAMERAS) the agent sees
+  num_beads: 30             # beads in the source cup
+  max_episode_steps: 100    # steps per episode (StepCounter truncates here)
+  layout: expert            # expert: every episode starts in the expert video's scene layout;
+                            # random: a new random layout per episode (harder, paper's dataset)
+
+demos:
+  root: runs/datasets/ddpg_pour  # where the demo dataset is recorded (reused when present)
+  preset: small             # envs.make_dataset preset: small (this recipe's default), default, paper
+  workers: 2                # processes recording demos
+
+embedding:
+  architecture: atnet       # atnet (AT-Net) or tcn (multi-view TCN baseline)
+  checkpoint: null          # a trained embedding checkpoint; null: train one (reused in runs/)
+  atnet_config: recipes/configs/embedding/atnet.yaml  # train_embedding config for AT-Net
+  tcn_config: recipes/configs/embedding/tcn.yaml      # train_embedding config for TCN
+  output_root: runs/train_embedding  # train_embedding writes <output_root>/<name>/...
+  overrides: []             # extra key=value overrides for the embedding trainer's config
+  iterations: 600           # embedding training iterations for this recipe's budget
+  fine_tune: false          # true: keep pixels in the buffer and let gradients into the net
+
+expert:
+  video: null               # your own expert video (file or demo dir); null: record one
+  seed: 10007               # seed of the recorded expert demo (not used by the demo dataset)
+  failure: null             # record a failed expert instead: miss | early | topple | shallow
+
+reward:
+  scale: 1.0                # R_t = -scale * ||E_env(t) - E_expert(t)||
+  window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
+  normalize: false          # divide by the expert's mean step distance
+
+buffer:
+  capacity: 100000          # transitions (embeddings + joints, no frames: ~0.5 kB each)
+  batch_size: 128           # sampled transitions per update, the newest one included (CER)
+  alpha: 0.3                # priority exponent; DDPGLoss writes td_error = delta^2, so 0.3 ~ |delta|^0.6
+  beta: 0.4                 # importance-sampling exponent
+  eps: 1.0e-6               # added to the priority so none is zero
+
+loss:
+  gamma: 0.99               # discount (paper)
+  loss_function: l2         # critic regression loss: l2 | l1 | smooth_l1
+  target_update_eps: 0.995  # SoftUpdate: target <- eps * target + (1 - eps) * online
+
+network:
+  hidden_sizes: [256, 256]  # actor and critic MLP widths
+  activation: relu          # relu | tanh | elu
+
+exploration:
+  kind: ou                  # ou (Ornstein-Uhlenbeck, the DDPG paper's) | gaussian
+  sigma: 0.3                # noise scale at the start (actions live in [-1, 1])
+  sigma_end: 0.05           # noise scale once annealed
+  annealing_frames: 15000   # frames to anneal over
+  theta: 0.15               # OU mean reversion
+
+collector:
+  total_frames: 20000       # env frames to collect (200 episodes of 100 steps)
+  frames_per_batch: 100     # frames per collector batch (per iteration of the training loop)
+  init_random_frames: 1000  # uniformly random actions first
+  num_workers: 1            # >1: ParallelEnv workers (the embedding runs once, outside them)
+  num_collectors: 1         # >1: TorchRL multi-process collection (MultiSyncCollector)
+
+optim:
+  lr_actor: 3.0e-4          # Adam learning rate of the actor
+  lr_critic: 1.0e-3         # Adam learning rate of the critic
+  weight_decay: 0.0         # Adam weight decay (both)
+  utd_ratio: 0.5            # gradient updates per collected frame
+  max_grad_norm: 10.0       # gradient clipping (0: off)
+
+logger:
+  use_wandb: true           # mirror metrics.csv to wandb (offline unless logged in; WANDB_MODE=disabled: off)
+  project: atnet-rl         # wandb project
+  reward_window: 10         # moving-average window of the reward curve, in episodes
+
+eval:
+  episodes: 5               # deterministic evaluation episodes at the end
+  every_frames: 0           # also evaluate during training every so many frames (0: only at the end)
+  success_threshold: 0.7    # bead fraction for an episode to count as a successful pour
+  video_fps: 20             # frame rate of the side-by-side video
+
+presets:
+  paper:                    # the paper's scale: GPU or a long night
+    env:
+      image_size: 299
+    demos:
+      preset: paper
+    embedding:
+      iterations: 60000
+      overrides: [net.backbone=inception_v3, net.pretrained=weights/inception_v3_google.pth]
+    collector:
+      total_frames: 400000  # 4000 episodes of 100 steps (Fig. 5)
+      init_random_frames: 10000
+    exploration:
+      annealing_frames: 200000
+    optim:
+      utd_ratio: 1.0
+    eval:
+      episodes: 20
+    run:
+      name: paper
+      checkpoint_every_frames: 20000
