@@ -87,12 +87,14 @@ def _rounding_unit(x: Tensor) -> float:
     return torch.finfo(x.dtype).eps / 2
 
 
-def _nearest_index(queries: Tensor, candidates: Tensor, exclude: tuple[int, int] | None = None,
+def _nearest_index(queries: Tensor, candidates: Tensor,
+                   segments: list[tuple[int, int]] | None = None,
                    tie_rank: Tensor | None = None) -> Tensor:
     """Index into ``candidates`` of each query's nearest row by squared Euclidean distance.
 
-    ``exclude`` is a range of candidate rows no query may pick. Exact ties go to the smallest
-    ``tie_rank`` (default: the candidate index).
+    With ``segments`` (row ranges covering both), queries and candidates are the same rows and a
+    query never picks a row of its own segment. Exact ties go to the smallest ``tie_rank``
+    (default: the candidate index).
     """
     num_candidates, dim = candidates.shape
     candidate_sq = candidates.pow(2).sum(dim=1)
@@ -108,12 +110,16 @@ def _nearest_index(queries: Tensor, candidates: Tensor, exclude: tuple[int, int]
     reach = candidate_sq.max().sqrt()
     queries_per_block = max(1, _BLOCK // weights.shape[0])
     result = torch.empty(queries.shape[0], dtype=torch.long, device=queries.device)
-    for start in range(0, queries.shape[0], queries_per_block):
-        block = queries[start:start + queries_per_block]
+    blocks = [(start, min(start + queries_per_block, end), own)
+              for own, (begin, end) in zip(segments or [None], segments or [(0, len(queries))],
+                                           strict=True)
+              for start in range(begin, end, queries_per_block)]
+    for start, stop, own in blocks:
+        block = queries[start:stop]
         approx = weights @ torch.cat([block, block.new_ones(block.shape[0], 1)], dim=1).T
         approx[num_candidates:] = float("inf")
-        if exclude is not None:
-            approx[exclude[0]:exclude[1]] = float("inf")
+        if own is not None:
+            approx[own[0]:own[1]] = float("inf")
         threshold = 8 * (dim + 3) * unit * (block.pow(2).sum(dim=1).sqrt() + reach).pow(2)
         # Two passes over the block (product, group minima); only the groups whose minimum comes
         # within the threshold of the best are looked into row by row.
@@ -130,7 +136,7 @@ def _nearest_index(queries: Tensor, candidates: Tensor, exclude: tuple[int, int]
         if not bool(alone.all()):
             rows, cols = query[~alone], near[~alone]
             chosen[rows] = _settle_exactly(block, candidates, rows, cols, tie_rank)[rows]
-        result[start:start + block.shape[0]] = chosen
+        result[start:stop] = chosen
     return result
 
 
@@ -238,13 +244,10 @@ def _nearest_other_sequence(embeddings: Tensor, groups: Tensor) -> Tensor:
     if counts.numel() < 2:
         raise ValueError("labelled frames come from a single sequence; the nearest neighbour is "
                          "taken among other sequences, so at least two are needed")
+    ends = counts.cumsum(dim=0).tolist()
+    segments = list(zip([0, *ends[:-1]], ends, strict=True))
     nearest = torch.empty_like(order)
-    start = 0
-    for count in counts.tolist():
-        end = start + count
-        found = _nearest_index(ordered[start:end], ordered, exclude=(start, end), tie_rank=order)
-        nearest[order[start:end]] = order[found]
-        start = end
+    nearest[order] = order[_nearest_index(ordered, ordered, segments, tie_rank=order)]
     return nearest
 
 

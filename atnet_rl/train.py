@@ -71,6 +71,7 @@ from atnet_rl.nets import TCN, ATNet, EmbeddingNet
 from atnet_rl.nets.checkpoint import read_checkpoint, write_atomic
 
 BASE_CONFIG = "base.yaml"
+StepCallback = Callable[[int, float, EmbeddingNet], None]
 BEST, LAST = "best.pt", "last.pt"
 ARCHITECTURES: dict[str, type[EmbeddingNet]] = {"ATNet": ATNet, "TCN": TCN}
 # Keys of the ``embedding`` block that only ATNet takes; TCN ignores them.
@@ -317,7 +318,7 @@ class TrainResult:
     step: int
     best_step: int
     best_val_error: float
-    history: list[dict[str, float]] = field(default_factory=list)
+    history: list[dict[str, Any]] = field(default_factory=list)
     stopped_early: bool = False
     reused: bool = False
     iterations_per_second: float = 0.0
@@ -362,7 +363,7 @@ def _finished(state: Mapping[str, Any], max_iterations: int) -> bool:
 
 def train_embedding(
     cfg: DictConfig,
-    callback: Callable[[int, float], None] | None = None,
+    callback: StepCallback | None = None,
 ) -> TrainResult:
     """Train (or resume, or reuse) the embedding run ``cfg`` describes.
 
@@ -370,9 +371,9 @@ def train_embedding(
         cfg: a config with the blocks of ``recipes/configs/embedding/base.yaml`` (``seed``,
             ``run``, ``data``, ``embedding``, ``loss``, ``optim``, ``train``, ``eval``, ``logger``;
             see :func:`load_embedding_config`).
-        callback: called as ``callback(step, loss)`` after every iteration on every rank
-            (progress hooks, tests); an exception it raises stops training like a kill would,
-            without a checkpoint.
+        callback: called as ``callback(step, loss, net)`` after every iteration on every rank
+            (progress hooks, tests; ``net`` is the bare net, not the DDP wrapper); an exception it
+            raises stops training as a kill would, without writing a checkpoint.
 
     Returns:
         A :class:`TrainResult` (the same on every rank).
@@ -392,7 +393,7 @@ def train_embedding(
 
 
 def _train(
-    cfg: DictConfig, distributed: _Distributed, callback: Callable[[int, float], None] | None
+    cfg: DictConfig, distributed: _Distributed, callback: StepCallback | None
 ) -> TrainResult:
     main = distributed.main
     run_dir = Path(cfg.run.root) / str(cfg.run.name)
@@ -504,7 +505,7 @@ def _loop(
     device: torch.device,
     distributed: _Distributed,
     logger: RunLogger,
-    callback: Callable[[int, float], None] | None,
+    callback: StepCallback | None,
 ) -> TrainResult:
     main = distributed.main
     max_iterations = int(cfg.train.max_iterations)
@@ -549,7 +550,7 @@ def _loop(
         window.append(value)
         progress.update(1)
         if callback is not None:
-            callback(step, value)
+            callback(step, value, net)
         if step % log_every == 0 or step == max_iterations:
             mean = sum(window) / len(window)
             logger.log({"loss": mean}, step)
@@ -614,7 +615,7 @@ def _evaluate_and_checkpoint(
         state["evals_since_best"] = int(state["evals_since_best"]) + 1
     state["stopped_early"] = patience > 0 and int(state["evals_since_best"]) >= patience
     state["history"] = [*state["history"], {
-        "step": float(step), "val_alignment_error": error, "loss": mean_loss,
+        "step": step, "val_alignment_error": error, "loss": mean_loss,
         "time_s": train_time,
     }]
     rngs = [_rng_state()]

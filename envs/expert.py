@@ -38,7 +38,7 @@ POUR_TILT = 2.2  # rad, ~126 degrees
 SHALLOW_TILT = (0.45, 0.6)  # rad
 MISS_DISTANCE = 0.22
 EARLY_DISTANCE = 0.16
-TOPPLE_HEIGHT = 0.1
+TOPPLE_HEIGHT = 0.13
 UP = np.array([0.0, 0.0, 1.0])
 WRAPPING = [0, 3, 5]
 
@@ -155,12 +155,12 @@ class ScriptedExpert:
             side = TARGET_CUP.half_width + 0.11
             a = np.array([*(target - side * pour_dir[:2]), height + 0.06])
             b = np.array([*(target - side * pour_dir[:2]), height])
-            c = np.array([*(target + 0.1 * pour_dir[:2]), height])
+            c = np.array([*(target + 0.16 * pour_dir[:2]), height])
             return [
                 wait,
                 Segment("move", self._jitter(26), start, a),
                 Segment("move", self._jitter(10), a, b),
-                Segment("move", self._jitter(22), b, c),
+                Segment("move", self._jitter(14), b, c),
                 Segment("hold", 100),
             ]
         if self.failure == "miss":

@@ -71,7 +71,7 @@ class CupGeometry:
 
 
 SOURCE_CUP = CupGeometry(half_width=0.04, height=0.07, wall=0.006, mass=0.15)
-TARGET_CUP = CupGeometry(half_width=0.06, height=0.08, wall=0.012, mass=0.3)
+TARGET_CUP = CupGeometry(half_width=0.06, height=0.1, wall=0.012, mass=0.3)
 
 # Cup placement on link6: the cup's middle sits on the flange axis, 2 cm in front of the flange.
 CUP_AXIS_OFFSET = SOURCE_CUP.half_width + SOURCE_CUP.wall + 0.02
@@ -217,7 +217,7 @@ def build_scene(
         TARGET_CUP.mass,
     )
     # High table friction: a push at the rim tips the cup over instead of sliding it away.
-    bc.changeDynamics(target, -1, lateralFriction=1.0)
+    bc.changeDynamics(target, -1, lateralFriction=2.0)
     beads = _spawn_beads(bc, robot, num_beads)
     return SceneIds(table=table, robot=robot, target_cup=target, beads=beads)
 

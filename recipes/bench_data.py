@@ -35,7 +35,8 @@ def synthetic_dataset(root: Path, sequences: int, frames: int, size: int, seed: 
             b = 128 + 60 * np.sin((xx + yy) / 11 + t / 10)
             video = np.stack([r, g, b], -1) + rng.normal(0, 8, (frames, size, size, 3))
             views.append(video.clip(0, 255).astype(np.uint8))
-        labels = [{"contact": int(t > frames // 2), "angle": 4 * t // frames} for t in range(frames)]
+        labels = [{"contact": int(t > frames // 2), "angle": 4 * t // frames}
+                  for t in range(frames)]
         write_demo(root / "train" / f"synthetic{i:03d}", views, labels, {"seed": seed, "index": i})
 
 

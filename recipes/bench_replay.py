@@ -4,7 +4,9 @@ Both buffers hold the same transitions (44-float observation and next observatio
 action, reward, done, terminated: about 390 B each, so about 0.8 GB for the two buffers at the
 default size) and run the same loop: sample a batch, write a fake ``td_error`` into it, and
 ``update_tensordict_priority``. Rounds alternate the order of the two samplers; the report gives
-the median and best round of each and the ratio of the medians (target: ours >= 0.9x). A second
+the median and best round of each and the ratio of the medians (target: ours >= 0.9x). Rounds
+are timed in CPU seconds of this process (``time.process_time``, one torch thread), which other
+jobs on a shared machine disturb far less than wall-clock time. A second
 table times the samplers alone (``sampler.sample`` + ``sampler.update_priority``, no storage
 reads), which isolates what the CER bookkeeping costs.
 
@@ -37,7 +39,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--capacity", type=int, default=1_000_000)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--iterations", type=int, default=200, help="sample+update steps a round")
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--num-envs", type=int, default=4)
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.4)
@@ -90,21 +92,21 @@ def build_buffers(args: argparse.Namespace) -> dict[str, TensorDictReplayBuffer]
 
 
 def buffer_round(rb: TensorDictReplayBuffer, td_errors: torch.Tensor) -> float:
-    start = time.perf_counter()
+    start = time.process_time()
     for td_error in td_errors:
         batch = rb.sample()
         batch["td_error"] = td_error
         rb.update_tensordict_priority(batch)
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def sampler_round(rb: TensorDictReplayBuffer, td_errors: torch.Tensor) -> float:
     sampler, storage = rb.sampler, rb.storage
-    start = time.perf_counter()
+    start = time.process_time()
     for td_error in td_errors:
         index, _ = sampler.sample(storage, td_error.numel())
         sampler.update_priority(index, td_error)
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def compare(
@@ -124,16 +126,16 @@ def compare(
             seconds[key].append(run_round(buffers[key], td_errors))
         order.reverse()  # neither sampler always runs first
     print(f"\n{name}: {args.iterations} x (sample {args.batch_size} + update), "
-          f"{args.rounds} rounds")
-    median = {}
+          f"{args.rounds} rounds, CPU time")
+    median, best = {}, {}
     for key, times in seconds.items():
-        median[key] = statistics.median(times)
-        best = min(times)
+        median[key], best[key] = statistics.median(times), min(times)
         print(f"  {key:36s} median {args.iterations / median[key]:8.1f} it/s "
               f"({args.iterations * args.batch_size / median[key]:10.0f} items/s)   "
-              f"best {args.iterations / best:8.1f} it/s")
-    ours, theirs = (median[key] for key in buffers)
-    print(f"  ratio ours / torchrl (median it/s): {theirs / ours:.3f}")
+              f"best {args.iterations / best[key]:8.1f} it/s")
+    ours, theirs = buffers
+    print(f"  ratio ours / torchrl: median {median[theirs] / median[ours]:.3f}, "
+          f"best {best[theirs] / best[ours]:.3f}")
 
 
 def main() -> None:

@@ -8,7 +8,9 @@ Prints, for a batch of uint8 frames:
 3. TorchRL's ``R3MTransform("resnet18")`` with random weights (``download=False``) at the same
    image size, per frame (target: ATNetEmbedding is faster per frame).
 
-Each timing is the median of ``--repeats`` runs after ``--warmup`` runs.
+The three are timed interleaved (one run of each per round, ``--repeats`` rounds after
+``--warmup``) so that load from other processes hits them alike; times are per-round medians and
+the ratio is the median of the per-round ratios.
 
 Usage:
     python recipes/bench_transforms.py --seed 0 --image-size 64
@@ -24,20 +26,26 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict
 from torchrl.envs.transforms import R3MTransform
+from tqdm import tqdm
 
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding
 
 
-def median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float:
+def interleaved_medians(
+    fns: dict[str, Callable[[], object]], repeats: int, warmup: int
+) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """Median seconds per function, and every round's seconds, running one of each per round."""
     for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in tqdm(range(repeats), desc="rounds", leave=False):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(t) for name, t in times.items()}, times
 
 
 def main() -> None:
@@ -75,14 +83,18 @@ def main() -> None:
     if not torch.allclose(out, bare(), atol=1e-5):
         raise RuntimeError("ATNetEmbedding and the bare forward disagree; the timing is moot")
 
-    t_bare = median_seconds(bare, args.repeats, args.warmup)
-    t_transform = median_seconds(transform, args.repeats, args.warmup)
-    t_r3m = median_seconds(r3m_transform, args.repeats, args.warmup)
+    medians, rounds = interleaved_medians(
+        {"bare": bare, "transform": transform, "r3m": r3m_transform}, args.repeats, args.warmup
+    )
+    t_bare, t_transform, t_r3m = medians["bare"], medians["transform"], medians["r3m"]
+    ratio = statistics.median(
+        t / b for t, b in zip(rounds["transform"], rounds["bare"], strict=True)
+    )
     ms = 1e3
     print(f"cpu, threads {args.threads}, batch {batch}, image size {size}, seed {args.seed}")
     print(f"bare ATNet(small) forward        {t_bare * ms:8.2f} ms/batch")
     print(f"ATNetEmbedding (uint8 -> emb)    {t_transform * ms:8.2f} ms/batch")
-    print(f"ratio transform / bare           {t_transform / t_bare:8.3f} x   (target <= 1.1)")
+    print(f"ratio transform / bare           {ratio:8.3f} x   (target <= 1.1)")
     print(f"ATNetEmbedding per frame         {t_transform / batch * ms:8.3f} ms")
     print(f"R3MTransform(resnet18) per frame {t_r3m / batch * ms:8.3f} ms")
     print(f"R3M / ATNetEmbedding per frame   {t_r3m / t_transform:8.2f} x   (target > 1)")

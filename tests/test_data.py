@@ -282,8 +282,8 @@ def test_views_trimmed_to_shortest_with_labels(tmp_path):
 def test_length_difference_drops_sequence_with_warning(tmp_path):
     write_demo(tmp_path / "long_short", [smooth_video(12), smooth_video(5)], [{}] * 12, {})
     write_demo(tmp_path / "ok", [smooth_video(6), smooth_video(5)], [{}] * 6, {})
-    with pytest.warns(UserWarning, match=r"dropping sequence 'long_short'.*view0.mp4: 12, view1"
-                                         r".mp4: 5"):
+    with pytest.warns(UserWarning, match=r"dropping .*long_short \(sequence 'long_short'\): "
+                                         r".*\(view0.mp4: 12, view1.mp4: 5\)"):
         ds = MultiViewVideos(tmp_path, image_size=32, max_length_diff=2)
     assert ds.names == ["ok"] and ds.length(0) == 5
 
@@ -321,12 +321,18 @@ def test_frame_cache_lru_exact():
 def test_missing_views_and_single_view(tmp_path):
     write_demo(tmp_path / "gap", [smooth_video(4)] * 3, [{}] * 4, {})
     os.remove(tmp_path / "gap" / "view1.mp4")
-    with pytest.raises(ValueError, match=r"'gap'.*missing view1 \(found view0.mp4, view2.mp4\)"):
+    missing = r"gap \(sequence 'gap'\): missing view1 \(found view0.mp4, view2.mp4\)"
+    with pytest.raises(ValueError, match=missing):
         MultiViewVideos(tmp_path)
     write_demo(tmp_path / "gap", [smooth_video(4)], [{}] * 4, {})
     with pytest.raises(ValueError, match=r"'gap'.*1 view\(s\) \(view0.mp4\), at least 2"):
         MultiViewVideos(tmp_path)
     assert MultiViewVideos(tmp_path, min_views=1).num_views(0) == 1
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    write_cv2_video(flat / "pour_view1.mov", smooth_video(3))
+    with pytest.raises(ValueError, match=r"flat/pour_view\* \(sequence 'pour'\): missing view0"):
+        MultiViewVideos(flat)
 
 
 def test_corrupt_and_truncated_videos_named(tmp_path):
@@ -515,3 +521,16 @@ def test_augmentation_rejects_bad_settings_and_input():
         TCNAugmentation(zoom=(1.2, 3.0))
     with pytest.raises(ValueError, match="expected float images"):
         TCNAugmentation()(torch.zeros(2, 8, 8, 3), torch.Generator())
+
+
+def test_docstring_examples_run(tmp_path, monkeypatch):
+    import doctest
+
+    import atnet_rl.data.augment
+    import atnet_rl.data.demo_format
+    import atnet_rl.data.videos
+
+    monkeypatch.chdir(tmp_path)
+    for module in (atnet_rl.data.augment, atnet_rl.data.demo_format, atnet_rl.data.videos):
+        result = doctest.testmod(module, extraglobs={"torch": torch})
+        assert result.failed == 0, module.__name__

@@ -11,9 +11,13 @@ A demo is a directory::
 attribute columns keep the order of the first row's keys. Readers trim every view and the labels to
 the shortest view (:class:`atnet_rl.data.MultiViewVideos`).
 
-mp4v is lossy: on smooth synthetic 64 px images the decoded pixels differ from the written ones by
-a few grey levels on average (the tests bound the mean absolute error); frame counts round-trip
-exactly. The codec works on 16x16 macroblocks but any size is accepted (OpenCV pads).
+mp4v (MPEG-4 part 2, 4:2:0 chroma) is lossy; OpenCV's FFMPEG writer offers no quality setting.
+Measured with OpenCV 5.1 at 64 px: smooth synthetic gradients come back within about 3 grey levels
+mean absolute error (max 20); frames rendered by ``envs.PourEnv`` within about 5 (99th percentile
+about 47, on sharp coloured edges where chroma is subsampled). TCN's brightness augmentation alone
+shifts images by up to 32 levels, so this is harmless for training, but decoded demo frames are
+not bit-identical to live env renders. Frame counts round-trip exactly (the tests check it); sizes
+that are not multiples of 16 are accepted.
 
 Examples:
     >>> import numpy as np, tempfile, os

@@ -124,6 +124,7 @@ class _Sequence:
 class _Found:
     """What discovery saw of one sequence before it is checked."""
 
+    location: Path
     views: dict[int, Path] = field(default_factory=dict)
     labels_path: Path | None = None
     meta_path: Path | None = None
@@ -264,7 +265,7 @@ class MultiViewVideos:
                     labels, meta = entry / LABELS_FILE, entry / META_FILE
                     if not views and not (labels.exists() or meta.exists()):
                         continue  # an unrelated folder (e.g. videos/ beside the splits)
-                    record = found.setdefault(entry.name, _Found())
+                    record = found.setdefault(entry.name, _Found(entry))
                     if record.views or record.labels_path or record.meta_path:
                         record.errors.append(f"{entry}: sequence {entry.name!r} appears twice")
                     record.labels_path = labels if labels.exists() else None
@@ -272,7 +273,8 @@ class MultiViewVideos:
                     for match, file in views:
                         record.add_view(int(match.group(1)), file)
                 elif match := _FLAT_VIEW.fullmatch(entry.name):
-                    record = found.setdefault(match.group(1), _Found())
+                    location = folder / f"{match.group(1)}_view*"
+                    record = found.setdefault(match.group(1), _Found(location))
                     record.add_view(int(match.group(2)), entry)
         sequences, problems = [], []
         for name in sorted(found):
@@ -299,7 +301,7 @@ class MultiViewVideos:
 
     def _check_sequence(self, name: str, record: _Found) -> _Sequence | None:
         views, labels_path = record.views, record.labels_path
-        where = f"sequence {name!r} in {self.root}"
+        where = f"{record.location} (sequence {name!r})"
         present = ", ".join(p.name for _, p in sorted(views.items())) or "no view files"
         missing = [k for k in range(max(views, default=-1) + 1) if k not in views]
         if missing:
@@ -353,7 +355,10 @@ class MultiViewVideos:
         return list(self._sequence(index).paths)
 
     def frames(self, index: int, view: int) -> torch.Tensor:
-        """uint8 ``[length(index), image_size, image_size, 3]`` RGB frames of one view."""
+        """uint8 ``[length(index), image_size, image_size, 3]`` RGB frames of one view.
+
+        The tensor shares memory with the cache: copy it before modifying it in place.
+        """
         sequence = self._sequence(index)
         if not 0 <= view < len(sequence.paths):
             raise IndexError(

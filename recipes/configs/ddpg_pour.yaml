@@ -15,7 +15,7 @@ env:
   image_size: 64            # policy camera resolution in px; must equal the embedding's image size
   policy_camera: third_person_0  # a SEEN third-person camera (envs.SEEN_CAMERAS) the agent sees
   num_beads: 30             # beads in the source cup
-  max_episode_steps: 100    # steps per episode (StepCounter truncates here)
+  max_episode_steps: 80     # steps per episode (StepCounter truncates); the scripted pour is done by ~70
   layout: expert            # expert: every episode starts in the expert video's scene layout;
                             # random: a new random layout per episode (harder, paper's dataset)
 
@@ -26,13 +26,16 @@ demos:
 
 embedding:
   architecture: atnet       # atnet (AT-Net) or tcn (multi-view TCN baseline)
-  checkpoint: null          # a trained embedding checkpoint; null: train one (reused in runs/)
-  atnet_config: recipes/configs/embedding/atnet.yaml  # train_embedding config for AT-Net
-  tcn_config: recipes/configs/embedding/tcn.yaml      # train_embedding config for TCN
-  output_root: runs/train_embedding  # train_embedding writes <output_root>/<name>/...
+  checkpoints:              # trained embedding checkpoints; null: train one here (reused in runs/)
+    atnet: null             # an ATNet checkpoint (best.pt of atnet_rl.train) at env.image_size
+    tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
+  config_dir: recipes/configs/embedding  # train_embedding configs: base.yaml + atnet.yaml / tcn.yaml
+  output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/
+  iterations: 600           # embedding training iterations (train.max_iterations; early stopping may end sooner)
+  eval_every: 100           # validation alignment error every so many iterations (train.eval_every)
+  paper_preset: false       # true: the embedding trainer's preset=paper (Inception-v3 at 299 px)
+  pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
   overrides: []             # extra key=value overrides for the embedding trainer's config
-  iterations: 600           # embedding training iterations for this recipe's budget
-  fine_tune: false          # true: keep pixels in the buffer and let gradients into the net
 
 expert:
   video: null               # your own expert video (file or demo dir); null: record one
@@ -68,11 +71,10 @@ exploration:
   theta: 0.15               # OU mean reversion
 
 collector:
-  total_frames: 20000       # env frames to collect (200 episodes of 100 steps)
-  frames_per_batch: 100     # frames per collector batch (per iteration of the training loop)
+  total_frames: 12000       # env frames to collect (150 episodes of 80 steps)
+  frames_per_batch: 80      # frames per collector batch (per iteration of the training loop)
   init_random_frames: 1000  # uniformly random actions first
   num_workers: 1            # >1: ParallelEnv workers (the embedding runs once, outside them)
-  num_collectors: 1         # >1: TorchRL multi-process collection (MultiSyncCollector)
 
 optim:
   lr_actor: 3.0e-4          # Adam learning rate of the actor
@@ -100,9 +102,11 @@ presets:
       preset: paper
     embedding:
       iterations: 60000
-      overrides: [net.backbone=inception_v3, net.pretrained=weights/inception_v3_google.pth]
+      eval_every: 1500
+      paper_preset: true
+      pretrained: weights/inception_v3_google.pth  # ImageNet Inception-v3, a local file you provide
     collector:
-      total_frames: 400000  # 4000 episodes of 100 steps (Fig. 5)
+      total_frames: 320000  # 4000 episodes of 80 steps (Fig. 5)
       init_random_frames: 10000
     exploration:
       annealing_frames: 200000

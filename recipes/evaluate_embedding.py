@@ -1,0 +1,46 @@
+"""Evaluate embedding checkpoints: the paper's tables and figures.
+
+    python recipes/evaluate_embedding.py runs/train_embedding/atnet/best.pt \
+        runs/train_embedding/tcn/best.pt data.root=runs/datasets/pour
+
+For each checkpoint: alignment error on the seen (eval.seen_split) and unseen
+(eval.unseen_split) cameras, classification error per attribute and mean (eval.attributes;
+`fullness` is not scored), Kendall's tau, trainable parameters, training iterations. Writes
+<evaluate.out>/table.md and table.json (laid out like the paper's Tables I-III) and, per
+checkpoint, <name>_attention.png (Fig. 4, AT-Net only) and <name>_alignment.png.
+Keys: recipes/configs/embedding/evaluate.yaml (and the data / eval blocks of base.yaml).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+from atnet_rl.evaluation import evaluate_checkpoints, evaluation_options, markdown_table
+from atnet_rl.train import load_embedding_config, parse_cli
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
+
+
+def main(argv: list[str]) -> list[dict]:
+    variant, overrides, positional = parse_cli(argv)
+    if variant is not None:
+        raise SystemExit("config= does not apply here: the checkpoints hold their nets")
+    cfg = load_embedding_config(CONFIG_DIR, None, overrides, job="evaluate")
+    checkpoints = [*cfg.evaluate.checkpoints, *positional]
+    device = str(cfg.evaluate.device)
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    rows = evaluate_checkpoints(
+        checkpoints, cfg.data.root, cfg.evaluate.out, names=list(cfg.evaluate.names) or None,
+        **evaluation_options(cfg, device),
+    )
+    print(markdown_table(rows))
+    print(f"tables and figures in {cfg.evaluate.out}")
+    return rows
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
