@@ -100,6 +100,7 @@ def _semihard_triplet(embeddings: Tensor, positive_mask: Tensor, negative_mask: 
     """
     # Exact differences rather than |a|²+|b|²-2ab: no cancellation, so the strict "farther than the
     # positive" test and the zero diagonal are exact, and the gradient is defined everywhere.
+    # Memory is N²·D, small at training batch sizes.
     dist = (embeddings[:, None, :] - embeddings[None, :, :]).pow(2).sum(dim=-1)
     negatives_sorted = dist.masked_fill(~negative_mask, float("inf")).sort(dim=1).values
     num_negatives = negative_mask.sum(dim=1)

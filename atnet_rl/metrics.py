@@ -8,7 +8,7 @@ one. The definitions follow the TCN reference (``research/tcn/alignment.py`` and
 Nearest neighbours are exact: squared distances come from one matrix product per chunk (fast), and
 any row whose best two candidates lie within the product's rounding bound is settled again with
 exact elementwise differences, ties going to the lowest index, as the reference's stable sort and
-``torch.argmin`` do. Results therefore do not depend on chunking, BLAS or device.
+``torch.argmin`` do. Results therefore do not depend on the chunk size or the BLAS.
 
 Examples:
     >>> view = torch.randn(50, 32)
@@ -329,21 +329,20 @@ def classification_error(embeddings: Tensor, labels: Mapping[str, Tensor],
 def _kendall_tau_b(matched: Tensor) -> float:
     """Kendall's tau-b between ``arange(n)`` and ``matched`` (NaN if ``matched`` is constant)."""
     n = matched.numel()
-    rows_per_block = max(1, _BLOCK // n)
-    columns = torch.arange(n, device=matched.device)
-    concordance = 0
-    tied = 0
-    for start in range(0, n, rows_per_block):
-        rows = columns[start:start + rows_per_block]
-        later = columns[None, :] > rows[:, None]
-        sign = (matched[None, :] - matched[rows, None]).sign()[later]
-        concordance += int(sign.sum())
-        tied += int((sign == 0).sum())
-    # arange has no ties, so tau-b = (C - D) / sqrt(n0 (n0 - ties in matched)).
     pairs = n * (n - 1) // 2
+    counts = torch.bincount(matched)
+    tied = int((counts * (counts - 1)).sum()) // 2
     if pairs == tied:
         return math.nan
-    return concordance / math.sqrt(pairs * (pairs - tied))
+    # Concordant pairs: i < j with matched[j] > matched[i]; every untied pair is one or the other.
+    concordant = 0
+    rows_per_block = max(1, _BLOCK // n)
+    for start in range(0, n, rows_per_block):
+        rises = matched[None, :] > matched[start:start + rows_per_block, None]
+        concordant += int(torch.triu(rises, diagonal=start + 1).sum())
+    discordant = pairs - tied - concordant
+    # arange has no ties, so tau-b = (C - D) / sqrt(n0 (n0 - ties in matched)).
+    return (concordant - discordant) / math.sqrt(pairs * (pairs - tied))
 
 
 def kendall_tau(sequences: Sequence[Tensor] | Sequence[Sequence[Tensor]], stride: int = 1) -> float:

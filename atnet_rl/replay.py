@@ -9,6 +9,7 @@ trees, priority updates and state (``state_dict`` / ``dumps``) are TorchRL's own
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any, Literal
 
@@ -57,9 +58,10 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
     - ``layout="time_major"``: a ``[T, num_envs]`` batch flattened; the newest are the last
       ``num_envs`` items.
 
-    A write must hold a multiple of ``num_envs`` items. A single :meth:`add` counts as one step
-    of the envs in turn: the last ``num_envs`` added indices are the newest ones. Before the first
-    write no index is forced.
+    A write must hold a multiple of ``num_envs`` items; otherwise :meth:`extend` raises
+    ``ValueError`` (the data is stored by then, the newest indices keep their old value). A
+    single :meth:`add` counts as one step of the envs in turn: the last ``num_envs`` added indices
+    are the newest ones. Before the first write no index is forced.
 
     Weight of the forced samples: the weight they would have if they had been drawn
     proportionally, :math:`(p_i^\alpha / \min_j p_j^\alpha)^{-\beta}`, the same formula as every
@@ -85,7 +87,6 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
             writes (see above). Defaults to ``"env_major"``.
         priority_key (str, optional): the key the priorities are read from; used in error
             messages. Defaults to ``"td_error"``.
-        dtype (torch.dtype, optional): dtype of the segment trees. Defaults to ``torch.float``.
 
     Examples:
         >>> import torch
@@ -109,7 +110,6 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         num_envs: int = 1,
         layout: Layout = "env_major",
         priority_key: str = "td_error",
-        dtype: torch.dtype = torch.float,
     ) -> None:
         _check_int("max_capacity", max_capacity, 1)
         _check_int("num_envs", num_envs, 1)
@@ -125,7 +125,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         if layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
         # CPU trees always: `sample` reads them on the host, whatever device the storage is on.
-        super().__init__(max_capacity, alpha, beta, eps=eps, dtype=dtype, device="cpu")
+        super().__init__(max_capacity, alpha, beta, eps=eps, device="cpu")
         self.num_envs = num_envs
         self.layout = layout
         self.priority_key = priority_key
@@ -180,6 +180,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         self._newest = newest
         # what `sample` forces: the envs that have written at least once, kept ready per write
         self._forced = newest[newest >= 0]
+        self._forced_max = int(self._forced.max()) if self._forced.numel() else -1
 
     def update_priority(
         self,
@@ -201,8 +202,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
             ValueError: if any priority is NaN or inf; nothing is updated then.
         """
         priority = torch.as_tensor(priority).detach()
-        if not torch.isfinite(priority).all():
-            bad = int((~torch.isfinite(priority)).sum())
+        # a finite sum proves every entry finite, at a quarter of the cost of isfinite().all()
+        bad = 0 if math.isfinite(priority.sum()) else int((~torch.isfinite(priority)).sum())
+        if bad:
             raise ValueError(
                 f"{bad} of {priority.numel()} priorities under "
                 f"{self.priority_key!r} are NaN or inf; the loss diverged or wrote a bad "
@@ -233,7 +235,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
                 f"batch_size ({batch_size}) is smaller than the {forced.numel()} newest "
                 f"transitions (num_envs={self.num_envs}) that every batch must hold"
             )
-        if forced.numel() and int(forced.max()) >= size:
+        if self._forced_max >= size:
             raise RuntimeError(
                 f"newest indices {forced.tolist()} lie beyond the {size} stored items: the "
                 "storage was changed without the sampler seeing the writes"
@@ -244,9 +246,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
             raise RuntimeError(
                 f"priorities of the {size} stored items must be > 0, got sum {p_sum}, min {p_min}"
             )
-        # float64 mass: float32 would leave only a few levels per item in a 1e6-item tree
-        mass = torch.rand(batch_size - forced.numel(), dtype=torch.float64, generator=self._rng)
-        drawn = torch.from_numpy(self._sum_tree.scan_lower_bound((mass * p_sum).numpy()))
+        # float32: the dtype of the trees (TorchRL's float64 trees reject float priorities)
+        mass = torch.rand(batch_size - forced.numel(), generator=self._rng)
+        drawn = torch.as_tensor(self._sum_tree.scan_lower_bound(mass.mul_(p_sum)))
         index = torch.cat([drawn.clamp_max_(size - 1), forced])
         tree_value = self._tree_value(index)
         zero = tree_value == 0
@@ -328,7 +330,9 @@ def make_replay_buffer(
     ``rb.update_tensordict_priority(batch)`` then sets the new priorities (in TorchRL 0.14.1
     ``rb.update_priority(batch)`` raises a ``TypeError``: it wants ``(index, priority)``).
     Prefetching is off: a prefetched batch is drawn before the newest data is written, which
-    would defeat CER.
+    would defeat CER. A NaN or inf ``td_error`` raises ``ValueError`` from
+    ``update_tensordict_priority``; from ``extend`` (data that carries ``td_error``), TorchRL
+    re-raises it as a ``RuntimeError`` whose ``__cause__`` is that ``ValueError``.
 
     Note that DDPGLoss writes the *squared* TD error under ``"td_error"``, so with it the
     priority is :math:`\delta^2 + \epsilon` and ``alpha`` acts on :math:`\delta^2`:

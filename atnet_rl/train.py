@@ -74,8 +74,8 @@ BASE_CONFIG = "base.yaml"
 StepCallback = Callable[[int, float, EmbeddingNet], None]
 BEST, LAST = "best.pt", "last.pt"
 ARCHITECTURES: dict[str, type[EmbeddingNet]] = {"ATNet": ATNet, "TCN": TCN}
-# Keys of the ``embedding`` block that only ATNet takes; TCN ignores them.
-ATNET_ONLY_KEYS = ("levels", "normalization", "extended", "width")
+# Keys of the ``embedding`` block that only one architecture takes; the other ignores them.
+ONLY_KEYS = {"ATNet": ("levels", "normalization", "extended", "width"), "TCN": ("bn_momentum",)}
 
 
 # -- config ------------------------------------------------------------------------------------
@@ -182,16 +182,21 @@ def parse_cli(argv: Sequence[str]) -> tuple[str | None, list[str], list[str]]:
 
 
 def build_net(embedding: Mapping[str, Any]) -> EmbeddingNet:
-    """The net an ``embedding`` config block describes (``architecture`` ATNet or TCN)."""
-    options = dict(embedding)
+    """The net an ``embedding`` config block describes (``architecture`` ATNet or TCN).
+
+    Keys meant for the other architecture are left out, and so is every key set to null (the
+    constructor's default applies: all of them default to None except TCN's ``bn_momentum``).
+    """
+    options = {k: v for k, v in dict(embedding).items() if v is not None}
     name = options.pop("architecture")
     if name not in ARCHITECTURES:
         raise ConfigError(
             f"embedding.architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}"
         )
-    if name != "ATNet":
-        for key in ATNET_ONLY_KEYS:
-            options.pop(key, None)
+    for other, keys in ONLY_KEYS.items():
+        if other != name:
+            for key in keys:
+                options.pop(key, None)
     if "levels" in options:
         options["levels"] = tuple(options["levels"])
     return ARCHITECTURES[name](**options)
@@ -551,19 +556,26 @@ def _loop(
         progress.update(1)
         if callback is not None:
             callback(step, value, net)
+        # Loss and validation of one step go into one metrics row.
+        metrics: dict[str, float] = {}
         if step % log_every == 0 or step == max_iterations:
-            mean = sum(window) / len(window)
-            logger.log({"loss": mean}, step)
-            progress.set_postfix(loss=f"{mean:.4f}", best=f"{state['best_val_error']:.4f}")
+            metrics["loss"] = sum(window) / len(window)
             window = []
         if step % eval_every == 0 or step == max_iterations:
             stop = _evaluate_and_checkpoint(
                 cfg, net, optimizer, val_data, state, run_dir, device, distributed, logger,
-                step, losses_since_eval, start_time + train_time, patience, min_delta,
+                step, losses_since_eval, start_time + train_time, patience, min_delta, metrics,
             )
             losses_since_eval = []
-            if stop:
-                break
+        else:
+            stop = False
+            if metrics:
+                logger.log(metrics, step)
+        if "loss" in metrics:
+            progress.set_postfix(loss=f"{metrics['loss']:.4f}",
+                                 best=f"{state['best_val_error']:.4f}")
+        if stop:
+            break
     progress.close()
     wall = time.perf_counter() - started
     trained = step - start_step
@@ -597,8 +609,10 @@ def _evaluate_and_checkpoint(
     train_time: float,  # training seconds over all resumes
     patience: int,
     min_delta: float,
+    metrics: dict[str, float],
 ) -> bool:
-    """Validate on rank 0, update early stopping, write checkpoints; returns whether to stop."""
+    """Validate on rank 0, update early stopping, log ``metrics`` with the validation results,
+    write the checkpoints; returns whether to stop."""
     main = distributed.main
     error = _validate(net, val_data, cfg, device) if main else 0.0
     if distributed.active:
@@ -624,8 +638,9 @@ def _evaluate_and_checkpoint(
         dist.all_gather_object(gathered, rngs[0])
         rngs = gathered
     if main:
-        logger.log({"val_alignment_error": error, "best_val_alignment_error":
-                    float(state["best_val_error"])}, step)
+        metrics.update(val_alignment_error=error,
+                       best_val_alignment_error=float(state["best_val_error"]))
+        logger.log(metrics, step)
         checkpoint = {
             **net.checkpoint(),
             **state,

@@ -10,6 +10,7 @@ from envs.cameras import FIRST_PERSON, SEEN_CAMERAS, UNSEEN_CAMERAS, CameraSpec,
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES
 from envs.pour_env import MAX_JOINT_VELOCITY, PourEnv
+from envs.recording import DATASET_PRESETS, make_dataset, record_demo
 
 __all__ = [
     "FIRST_PERSON",
@@ -18,10 +19,13 @@ __all__ = [
     "SEEN_CAMERAS",
     "UNSEEN_CAMERAS",
     "CameraSpec",
+    "DATASET_PRESETS",
     "FAILURE_KINDS",
     "ScriptedExpert",
     "PourEnv",
     "camera_spec",
+    "make_dataset",
+    "record_demo",
 ]
 
 if "atnet/Pour-v0" not in gymnasium.registry:

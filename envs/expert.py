@@ -169,9 +169,9 @@ class ScriptedExpert:
         if self.failure == "shallow":
             tilt = self._rng.uniform(*SHALLOW_TILT)
         pour = [
-            Segment("tilt", self._jitter(22), tilt_from=0.0, tilt_to=tilt),
-            Segment("hold", self._jitter(12)),
-            Segment("tilt", self._jitter(18), tilt_from=tilt, tilt_to=0.0),
+            Segment("tilt", self._jitter(18), tilt_from=0.0, tilt_to=tilt),
+            Segment("hold", self._jitter(10)),
+            Segment("tilt", self._jitter(14), tilt_from=tilt, tilt_to=0.0),
         ]
         if self.failure == "early":
             early_at = pour_at - EARLY_DISTANCE * self._radial(pour_at)
@@ -182,7 +182,12 @@ class ScriptedExpert:
                 Segment("move", self._jitter(16), early_at, pour_at),
                 Segment("hold", 100),
             ]
-        return [wait, Segment("move", self._jitter(28), start, pour_at), *pour, Segment("hold", 100)]
+        return [
+            wait,
+            Segment("move", self._jitter(24), start, pour_at),
+            *pour,
+            Segment("hold", 100),
+        ]
 
     # -- acting --------------------------------------------------------------------------------
 
@@ -214,7 +219,9 @@ class ScriptedExpert:
             self._move_q = self._ik(middle)
             return self._move_q
         q = self._hold_q.copy()
-        tilt = seg.tilt_from + s * (seg.tilt_to - seg.tilt_from) if seg.kind == "tilt" else self._tilt
+        tilt = (
+            seg.tilt_from + s * (seg.tilt_to - seg.tilt_from) if seg.kind == "tilt" else self._tilt
+        )
         # Turning joint 6 by -angle tips the opening towards up x radial, the pour direction.
         q[5] -= tilt
         return q
@@ -229,4 +236,3 @@ class ScriptedExpert:
         error[WRAPPING] = (error[WRAPPING] + np.pi) % (2 * np.pi) - np.pi
         velocity = error * env.control_hz
         return np.clip(velocity / MAX_JOINT_VELOCITY, -1.0, 1.0).astype(np.float32)
-

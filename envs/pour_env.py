@@ -9,7 +9,8 @@ Action: float32 [6] in [-1, 1], one per arm joint (joint1..joint6); joint ``j`` 
 limit from the URDF. Values outside [-1, 1] are clipped; NaN or infinite values raise ValueError.
 
 Observation (dict):
-    ``joint_pos`` float32 [6] (rad), ``joint_vel`` float32 [6] (rad/s),
+    ``joint_pos`` float32 [6] (rad; the space is the URDF limits widened by 0.2 rad, as pybullet's
+    limits are soft), ``joint_vel`` float32 [6] (rad/s; pybullet clamps it to +-100),
     ``pixels`` uint8 [image_size, image_size, 3] from ``policy_camera``.
 
 Reward: the increase of ``beads_in_target`` over the step (so an episode's return is the final
@@ -55,6 +56,7 @@ START_JOINT_JITTER = 0.05
 WORKSPACE_BOUNDS = ((-0.1, 0.85), (-0.6, 0.6), (0.0, 0.9))
 TOPPLE_COS = float(np.cos(np.radians(45.0)))
 SETTLE_SECONDS = 0.25
+MAX_SIM_JOINT_VELOCITY = 100.0  # pybullet clamps joint speeds here (its default maxJointVelocity)
 
 
 class PourEnv(gymnasium.Env):
@@ -142,7 +144,9 @@ class PourEnv(gymnasium.Env):
         self.observation_space = spaces.Dict(
             {
                 "joint_pos": spaces.Box(lows.astype(np.float32), highs.astype(np.float32)),
-                "joint_vel": spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32),
+                "joint_vel": spaces.Box(
+                    -MAX_SIM_JOINT_VELOCITY, MAX_SIM_JOINT_VELOCITY, shape=(6,), dtype=np.float32
+                ),
                 "pixels": spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8),
             }
         )

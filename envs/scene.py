@@ -67,7 +67,9 @@ class CupGeometry:
         """Boolean mask [N] of points [N, 3] (cup frame) inside the cup's inner volume."""
         x, y, z = points_in_cup_frame.T
         lim = self.half_width + margin
-        return (np.abs(x) <= lim) & (np.abs(y) <= lim) & (z >= -margin) & (z <= self.height + margin)
+        return (
+            (np.abs(x) <= lim) & (np.abs(y) <= lim) & (z >= -margin) & (z <= self.height + margin)
+        )
 
 
 SOURCE_CUP = CupGeometry(half_width=0.04, height=0.07, wall=0.006, mass=0.15)
@@ -255,7 +257,9 @@ def _spawn_beads(bc: BulletClient, robot: int, num_beads: int) -> tuple[int, ...
     return tuple(beads)
 
 
-def quaternion_from_axes(x_axis: np.ndarray, z_axis: np.ndarray) -> tuple[float, float, float, float]:
+def quaternion_from_axes(
+    x_axis: np.ndarray, z_axis: np.ndarray
+) -> tuple[float, float, float, float]:
     """pybullet quaternion (x, y, z, w) of the frame with the given x and z axes (orthonormalised)."""
     z = np.asarray(z_axis, dtype=float)
     z = z / np.linalg.norm(z)

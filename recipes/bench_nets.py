@@ -3,8 +3,9 @@
 Each net runs in eval mode under ``torch.no_grad`` on a batch of random images at the backbone's
 natural size (small 64 px, resnet18 224 px, inception_v3 299 px; ``--sizes`` overrides), on the
 CPU and, when one is there, on CUDA. It prints one line per (backbone, device) with both rates
-and the AT-Net / TCN ratio at equal backbone. Backbones are built as in training with a frozen
-pretrained backbone (random weights here: the speed does not depend on them).
+and the AT-Net / TCN ratio at equal backbone. A rate is the batch size over the fastest of
+``--repeats`` passes (after one warm-up), the passes of the two nets interleaved. The backbone
+is frozen as when pretrained (random weights here: the speed does not depend on them).
 
 Examples:
     python recipes/bench_nets.py --threads 2
@@ -38,20 +39,33 @@ def parse_sizes(text: str) -> dict[str, int]:
     return sizes
 
 
-def frames_per_second(
-    net: EmbeddingNet, images: torch.Tensor, repeats: int, warmup: int = 1
-) -> float:
-    """Mean forward rate over ``repeats`` timed passes after ``warmup`` untimed ones."""
-    synchronize = torch.cuda.synchronize if images.is_cuda else (lambda: None)
+def timed_pass(net: EmbeddingNet, images: torch.Tensor) -> float:
+    """Seconds for one forward pass (eval, no_grad), waiting for CUDA to finish."""
     with torch.no_grad():
-        for _ in range(warmup):
-            net(images)
-        synchronize()
+        if images.is_cuda:
+            torch.cuda.synchronize()
         start = time.perf_counter()
-        for _ in range(repeats):
-            net(images)
-        synchronize()
-    return repeats * images.shape[0] / (time.perf_counter() - start)
+        net(images)
+        if images.is_cuda:
+            torch.cuda.synchronize()
+    return time.perf_counter() - start
+
+
+def best_rates(
+    nets: dict[str, EmbeddingNet], images: torch.Tensor, repeats: int
+) -> dict[str, float]:
+    """Frames per second of each net from its fastest of ``repeats`` passes after one warm-up.
+
+    The nets' passes alternate, so a change in load from other processes hits them alike, and
+    the fastest pass is the one least disturbed by it.
+    """
+    for net in nets.values():
+        timed_pass(net, images)
+    best = {name: float("inf") for name in nets}
+    for _ in range(repeats):
+        for name, net in nets.items():
+            best[name] = min(best[name], timed_pass(net, images))
+    return {name: images.shape[0] / seconds for name, seconds in best.items()}
 
 
 def main() -> None:
@@ -59,7 +73,9 @@ def main() -> None:
     parser.add_argument("--sizes", type=parse_sizes, default={}, help="e.g. small=96,resnet18=128")
     parser.add_argument("--backbones", default=",".join(BACKBONES), help="comma-separated")
     parser.add_argument("--batch", type=int, default=32)
-    parser.add_argument("--repeats", type=int, default=2, help="timed passes per net")
+    parser.add_argument(
+        "--repeats", type=int, default=2, help="timed passes per net (best is kept)"
+    )
     parser.add_argument("--devices", default="cpu,cuda", help="cuda is skipped when absent")
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op CPU threads")
     parser.add_argument("--seed", type=int, default=0)
@@ -79,14 +95,17 @@ def main() -> None:
         size = args.sizes.get(name, NATURAL_SIZES[name])
         images = torch.rand(args.batch, 3, size, size, generator=torch.Generator().manual_seed(0))
         images = images.to(device)
-        rates = {}
-        for cls in (ATNet, TCN):
-            net = cls(backbone=name, image_size=size, freeze_backbone=True).to(device).eval()
-            rates[cls.__name__] = frames_per_second(net, images, args.repeats)
+        nets = {
+            cls.__name__: cls(backbone=name, image_size=size, freeze_backbone=True)
+            .to(device)
+            .eval()
+            for cls in (ATNet, TCN)
+        }
+        rates = best_rates(nets, images, args.repeats)
         rows.append((name, size, device, rates["ATNet"], rates["TCN"]))
 
     print(
-        f"batch {args.batch}, {args.repeats} timed passes after 1 warm-up, eval + no_grad, "
+        f"batch {args.batch}, best of {args.repeats} passes after 1 warm-up, eval + no_grad, "
         f"{args.threads} CPU threads, torch {torch.__version__}"
     )
     print(

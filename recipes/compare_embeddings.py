@@ -17,15 +17,31 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from atnet_rl.train import ComparisonResult, compare_embeddings, parse_cli
+import envs
+from atnet_rl.train import (
+    ComparisonResult,
+    compare_embeddings,
+    load_embedding_config,
+    parse_cli,
+)
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
+
+
+def record_dataset_if_missing(cfg) -> None:
+    """Record the pour dataset into data.root (envs.make_dataset) when that folder is absent."""
+    root = Path(cfg.data.root)
+    if cfg.data.record is not None and not root.exists():
+        print(f"{root} does not exist: recording the '{cfg.data.record}' pour dataset there")
+        envs.make_dataset(root, preset=str(cfg.data.record), seed=int(cfg.seed),
+                          image_size=int(cfg.embedding.image_size))
 
 
 def main(argv: list[str]) -> ComparisonResult:
     variant, overrides, positional = parse_cli(argv)
     if variant is not None or positional:
         raise SystemExit("use key=value overrides (compare.variants=[...] picks the nets)")
+    record_dataset_if_missing(load_embedding_config(CONFIG_DIR, None, overrides, job="compare"))
     result = compare_embeddings(CONFIG_DIR, overrides)
     print(result.markdown)
     print(f"tables, figures and runs in {result.out_dir}")

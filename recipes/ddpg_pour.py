@@ -145,19 +145,27 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
 
 
 def ensure_demos(cfg: DictConfig) -> Path:
-    """Stage 1: the embedding's demo dataset, recorded unless complete demos are there."""
-    import envs
+    """Stage 1: the embedding's demo dataset; demos already there are kept (envs.make_dataset).
 
-    root = Path(cfg.demos.root)
-    return Path(
-        envs.make_dataset(
-            root,
-            preset=str(cfg.demos.preset),
-            seed=int(cfg.seed),
-            image_size=int(cfg.env.image_size),
-            workers=int(cfg.demos.workers),
-        )
+    Demos are as long as the agent's episodes and hold as many beads.
+    """
+    import envs
+    from envs.recording import DatasetPreset
+
+    preset = cfg.demos.preset
+    if preset is None:
+        # make_dataset takes a DatasetPreset as well as a preset name (envs.recording).
+        preset = DatasetPreset(**{k: int(v) for k, v in cfg.demos.counts.items()})
+    root = envs.make_dataset(
+        cfg.demos.root,
+        preset=preset,
+        seed=int(cfg.seed),
+        image_size=int(cfg.env.image_size),
+        workers=int(cfg.demos.workers),
+        num_beads=int(cfg.env.num_beads),
+        max_episode_steps=int(cfg.env.max_episode_steps),
     )
+    return Path(root)
 
 
 def dataset_seeds(root: Path) -> set[int]:
@@ -211,7 +219,7 @@ def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path) -> Path:
         *([f"embedding.pretrained={cfg.embedding.pretrained}"] if cfg.embedding.pretrained else []),
         *cfg.embedding.overrides,
     ]
-    embed_cfg = load_embedding_config(cfg.embedding.config_dir, architecture, overrides)
+    embed_cfg = load_embedding_config(ROOT / cfg.embedding.config_dir, architecture, overrides)
     result = train_embedding(embed_cfg)
     net = load_embedding_net(result.best_checkpoint)
     check_embedding(net, architecture, size, str(result.best_checkpoint))
@@ -391,7 +399,7 @@ def train_ddpg(
         if episodes:
             metrics["reward_moving_average"] = float(np.mean(
                 [e["reward"] for e in episodes[-int(cfg.logger.reward_window):]]))
-        metrics["frames_per_second"] = (frames - start_frames) / max(
+        metrics["frames_per_second"] = frames / max(
             timer.seconds.get("collect", 0.0) + timer.seconds.get("learning", 0.0), 1e-9)
         if next_eval is not None and frames >= next_eval:
             with timer.stage("eval"):
@@ -409,7 +417,7 @@ def train_ddpg(
     if collector is not None:
         collector.shutdown()
         checkpoint()
-    train_env.close()
+    train_env.close(raise_if_closed=False)
 
     # Stage 5: deterministic evaluation, eval.json, Fig. 5, the side-by-side video.
     embed_time.remove()

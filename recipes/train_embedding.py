@@ -14,12 +14,23 @@ command again resumes an interrupted run and reuses a finished one.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
+import envs
 from atnet_rl.train import TrainResult, load_embedding_config, parse_cli, train_embedding
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
+
+
+def record_dataset_if_missing(cfg) -> None:
+    """Record the pour dataset into data.root (envs.make_dataset) when that folder is absent."""
+    root = Path(cfg.data.root)
+    if cfg.data.record is not None and not root.exists():
+        print(f"{root} does not exist: recording the '{cfg.data.record}' pour dataset there")
+        envs.make_dataset(root, preset=str(cfg.data.record), seed=int(cfg.seed),
+                          image_size=int(cfg.embedding.image_size))
 
 
 def main(argv: list[str]) -> TrainResult:
@@ -27,6 +38,8 @@ def main(argv: list[str]) -> TrainResult:
     if positional:
         raise SystemExit(f"unexpected arguments {positional}; use key=value or config=NAME")
     cfg = load_embedding_config(CONFIG_DIR, variant, overrides)
+    if int(os.environ.get("WORLD_SIZE", "1")) == 1:  # under torchrun, record the data first
+        record_dataset_if_missing(cfg)
     result = train_embedding(cfg)
     print(f"best checkpoint: {result.best_checkpoint} (step {result.best_step}, validation "
           f"alignment error {result.best_val_error:.4f})")

@@ -383,7 +383,7 @@ def test_pretrained_file_of_another_architecture_raises(tmp_path):
 # ---------------------------------------------------------------- bad arguments and inputs
 
 
-@pytest.mark.parametrize("levels", [(), (4,), (0, 1), (1, 1)])
+@pytest.mark.parametrize("levels", [(), (4,), (0, 1), (1, 1), "12", (1.0, 2.0), [None]])
 def test_bad_levels_raise(levels):
     with pytest.raises(ValueError, match="levels must be a non-empty subset"):
         ATNet(backbone="small", levels=levels, image_size=64)
@@ -410,6 +410,7 @@ def test_bad_constructor_arguments_raise():
         (torch.rand(2, 3, 64, 64) - 0.5, r"min -0\.\d+"),
         (torch.full((2, 3, 64, 64), float("nan")), "NaN 24576"),
         ([[0.0]], "got a list"),
+        (torch.rand(0, 3, 64, 64), "empty batch"),
     ],
 )
 @pytest.mark.parametrize("cls", [ATNet, TCN])

@@ -80,6 +80,12 @@ def test_no_index_is_forced_before_the_first_write_the_sampler_sees():
     assert sampler.newest_index.tolist() == [-1, -1]
 
 
+def test_a_batch_of_num_envs_holds_only_the_newest():
+    rb = make_replay_buffer(capacity=10, batch_size=2, num_envs=2)
+    rb.extend(collector_batch(2, 3).reshape(-1))
+    assert rb.sample()["index"].tolist() == [2, 5]
+
+
 def test_write_that_is_not_a_multiple_of_num_envs_raises():
     rb = make_replay_buffer(capacity=20, batch_size=4, num_envs=3)
     with pytest.raises(ValueError, match="7 transitions is not a multiple of num_envs=3"):
@@ -186,6 +192,49 @@ def test_nan_or_inf_priorities_raise_and_change_nothing():
     with pytest.raises(ValueError, match="3 of 16 priorities under 'td_error' are NaN or inf"):
         rb.update_tensordict_priority(batch)
     torch.testing.assert_close(tree_values(rb.sampler, torch.arange(20)), before)
+
+
+def test_huge_finite_priorities_whose_sum_overflows_are_accepted():
+    rb = make_replay_buffer(capacity=30, batch_size=4, alpha=0.5)
+    rb.extend(collector_batch(1, 4).reshape(-1))
+    rb.update_priority(torch.arange(2), torch.tensor([3e38, 3e38]))  # float32 sum is inf
+    expected = torch.full((2,), 3e38**0.5)
+    torch.testing.assert_close(tree_values(rb.sampler, torch.arange(2)), expected)
+
+
+def test_nan_td_error_in_extended_data_raises():
+    rb = make_replay_buffer(capacity=30, batch_size=4)
+    data = collector_batch(1, 4).reshape(-1)
+    data["td_error"] = torch.tensor([1.0, float("nan"), 2.0, 3.0])
+    # TorchRL's extend re-raises what update_priority raised as a RuntimeError
+    with pytest.raises(RuntimeError) as caught:
+        rb.extend(data)
+    assert isinstance(caught.value.__cause__, ValueError)
+    assert "1 of 4 priorities under 'td_error'" in str(caught.value.__cause__)
+
+
+def test_update_priority_with_a_tensordict_raises_in_torchrl_0_14():
+    # why the docs say update_tensordict_priority: TorchRL 0.14's update_priority wants
+    # (index, priority); if this starts passing, the docstrings need a second look
+    rb = make_replay_buffer(capacity=30, batch_size=4)
+    rb.extend(collector_batch(1, 8).reshape(-1))
+    batch = rb.sample()
+    batch["td_error"] = torch.rand(4)
+    with pytest.raises(TypeError):
+        rb.update_priority(batch)
+
+
+def test_a_seeded_generator_makes_sampling_independent_of_the_global_seed():
+    batches = []
+    for global_seed in (1, 2):
+        rb = make_replay_buffer(
+            capacity=50, batch_size=8, num_envs=2, generator=torch.Generator().manual_seed(7)
+        )
+        torch.manual_seed(0)
+        rb.extend(collector_batch(2, 10).reshape(-1))
+        torch.manual_seed(global_seed)
+        batches.append(rb.sample()["index"])
+    assert torch.equal(batches[0], batches[1])
 
 
 def fill_and_train(rb: TensorDictReplayBuffer, num_envs: int) -> None:

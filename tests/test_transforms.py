@@ -14,6 +14,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, Unbounded
 from torchrl.envs import Compose, GymWrapper, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
+import envs
 from atnet_rl.nets import TCN, ATNet
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 
@@ -58,6 +59,12 @@ def to_images(frames: torch.Tensor, size: int = SIZE) -> torch.Tensor:
     return images.clamp(0, 1)
 
 
+def assert_same(actual: torch.Tensor, expected: torch.Tensor) -> None:
+    """Embeddings of the same frames: tight, since a random net's embeddings of different frames
+    lie only ~1e-4 apart (``test_the_test_net_tells_frames_apart`` keeps that margin honest)."""
+    torch.testing.assert_close(actual, expected, rtol=0, atol=1e-6)
+
+
 @pytest.fixture
 def net():
     return ATNet(backbone="small", image_size=SIZE).eval()
@@ -100,6 +107,24 @@ def test_specs_and_rollout_on_a_pixel_env(net, expert):
     )
 
 
+def test_specs_and_rollout_on_the_pour_env(net, expert):
+    world = envs.PourEnv(image_size=SIZE, num_beads=3, max_episode_steps=10)
+    env = TransformedEnv(GymWrapper(world, device="cpu"), pipeline(net, expert, keep_pixels=True))
+    check_env_specs(env, seed=0)
+    assert {"joint_pos", "joint_vel", "pixels", "atnet_embedding", "step_count"} <= set(
+        env.observation_spec.keys()
+    )
+    rollout = env.rollout(4)
+    with torch.no_grad():
+        by_hand = net(to_images(rollout["next", "pixels"]))
+    assert_same(rollout["next", "atnet_embedding"], by_hand)
+    torch.testing.assert_close(
+        rollout["next", "reward"],
+        expected_reward(expert, by_hand, rollout["next", "step_count"]),
+    )
+    env.close()
+
+
 def test_embedding_at_reset_and_step_equals_the_model(net, expert):
     env = TransformedEnv(make_env(), pipeline(net, expert, keep_pixels=True))
     check_env_specs(env, seed=0)
@@ -108,11 +133,11 @@ def test_embedding_at_reset_and_step_equals_the_model(net, expert):
     reset = env.reset()
     with torch.no_grad():
         by_hand = net(to_images(reset["pixels"][None]))[0]
-    torch.testing.assert_close(reset["atnet_embedding"], by_hand)
+    assert_same(reset["atnet_embedding"], by_hand)
     step = env.rand_step(reset)
     with torch.no_grad():
         by_hand = net(to_images(step["next", "pixels"][None]))[0]
-    torch.testing.assert_close(step["next", "atnet_embedding"], by_hand)
+    assert_same(step["next", "atnet_embedding"], by_hand)
 
 
 @pytest.mark.parametrize("batched", [SerialEnv, ParallelEnv])
@@ -129,7 +154,7 @@ def test_batched_env_with_one_model_outside_the_workers(net, expert, batched):
         frames = rollout["next", "pixels"].flatten(0, 1)
         with torch.no_grad():
             by_hand = net(to_images(frames)).view(2, 4, -1)
-        torch.testing.assert_close(rollout["next", "atnet_embedding"], by_hand)
+        assert_same(rollout["next", "atnet_embedding"], by_hand)
         torch.testing.assert_close(
             rollout["next", "reward"],
             expected_reward(expert, by_hand, rollout["next", "step_count"]),
@@ -164,7 +189,7 @@ def test_attention_maps_are_output_and_declared(net, expert):
         _, maps = net(to_images(reset["pixels"][None]), return_attention=True)
     for level, key in levels.items():
         assert env.observation_spec[key].shape == maps[level].shape[1:]
-        torch.testing.assert_close(reset[key], maps[level][0])
+        assert_same(reset[key], maps[level][0])
 
 
 def test_tcn_embeds_and_has_no_attention():
@@ -178,6 +203,15 @@ def test_tcn_embeds_and_has_no_attention():
 # --- embedding transform on tensors -----------------------------------------------------------
 
 
+def test_the_test_net_tells_frames_apart(net):
+    env = DotEnv()
+    env.reset(seed=0)
+    frames = np.stack([env.step(np.ones(2, np.float32))[0]["pixels"] for _ in range(2)])
+    with torch.no_grad():
+        embeddings = net(to_images(torch.from_numpy(frames)))
+    assert (embeddings[0] - embeddings[1]).abs().max() > 1e-5
+
+
 def test_leading_batch_dims_and_resize(net):
     frames = torch.randint(0, 256, (4, 2, 48, 40, 3), dtype=torch.uint8)
     embedding = ATNetEmbedding(net)
@@ -186,8 +220,8 @@ def test_leading_batch_dims_and_resize(net):
     assert "pixels" not in out.keys()
     with torch.no_grad():
         by_hand = net(to_images(frames.flatten(0, 1))).view(4, 2, -1)
-    torch.testing.assert_close(out["atnet_embedding"], by_hand)
-    torch.testing.assert_close(embedding.embed(frames[1, 0]), by_hand[1, 0])
+    assert_same(out["atnet_embedding"], by_hand)
+    assert_same(embedding.embed(frames[1, 0]), by_hand[1, 0])
 
 
 def test_forward_embeds_root_and_next_of_a_replay_sample(net):
@@ -198,15 +232,15 @@ def test_forward_embeds_root_and_next_of_a_replay_sample(net):
     out = ATNetEmbedding(net)(sample)
     with torch.no_grad():
         by_hand = net(to_images(frames))
-    torch.testing.assert_close(out["atnet_embedding"], by_hand)
-    torch.testing.assert_close(out["next", "atnet_embedding"], by_hand.flip(0))
+    assert_same(out["atnet_embedding"], by_hand)
+    assert_same(out["next", "atnet_embedding"], by_hand.flip(0))
 
 
 def test_checkpoint_path_loads_the_same_net(net, tmp_path):
     net.save(tmp_path / "net.pt")
     frames = torch.randint(0, 256, (2, SIZE, SIZE, 3), dtype=torch.uint8)
     from_path = ATNetEmbedding(tmp_path / "net.pt").embed(frames)
-    torch.testing.assert_close(from_path, ATNetEmbedding(net).embed(frames))
+    assert_same(from_path, ATNetEmbedding(net).embed(frames))
 
 
 def test_frozen_by_default_and_fine_tune_keeps_gradients(net):
@@ -381,7 +415,7 @@ def test_from_frames_and_from_video(net, tmp_path):
     frames = np.stack([env.step(np.ones(2, np.float32))[0]["pixels"] for _ in range(7)])
     reward = ExpertAlignmentReward.from_frames(frames, embedding, window=1)
     assert reward.window == 1
-    torch.testing.assert_close(reward.expert, embedding.embed(torch.from_numpy(frames)))
+    assert_same(reward.expert, embedding.embed(torch.from_numpy(frames)))
 
     path = tmp_path / "expert.mp4"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (SIZE, SIZE))
@@ -395,7 +429,7 @@ def test_from_frames_and_from_video(net, tmp_path):
     from_video = ExpertAlignmentReward.from_video(path, embedding)
     assert from_video.expert.shape == (7, net.embedding_dim)
     by_hand = embedding.embed(torch.from_numpy(np.stack(decoded)))
-    torch.testing.assert_close(from_video.expert, by_hand)
+    assert_same(from_video.expert, by_hand)
 
 
 # --- reward transform: bad input --------------------------------------------------------------

@@ -139,7 +139,8 @@ def _resize(frames: np.ndarray, height: int) -> np.ndarray:
     if frames.shape[1] == height:
         return frames
     width = round(frames.shape[2] * height / frames.shape[1])
-    return np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in frames])
+    interpolation = cv2.INTER_AREA if height < frames.shape[1] else cv2.INTER_NEAREST
+    return np.stack([cv2.resize(f, (width, height), interpolation=interpolation) for f in frames])
 
 
 def write_side_by_side_video(
@@ -148,11 +149,13 @@ def write_side_by_side_video(
     path: str | os.PathLike,
     fps: float = 20.0,
     labels: Sequence[str] = ("agent", "expert"),
+    min_height: int = 256,
 ) -> Path:
     """Writes an mp4 (OpenCV, mp4v) of the agent's frames left of the expert's, time-aligned.
 
     Frame ``t`` shows agent frame ``t`` next to expert frame ``min(t, T_e - 1)``, as the reward
-    compares them; the video lasts the agent's episode. Both are scaled to the agent's height.
+    compares them; the video lasts the agent's episode. Both are scaled to the agent's height,
+    or up to ``min_height`` (nearest neighbour, so small frames stay sharp).
     The file is written under a temporary name and renamed when complete.
 
     Args:
@@ -161,13 +164,15 @@ def write_side_by_side_video(
         path: the ``.mp4`` to write.
         fps: frame rate of the video.
         labels: captions drawn on the left and right halves.
+        min_height: smallest height of the video in px.
     """
     for name, frames in (("agent_frames", agent_frames), ("expert_frames", expert_frames)):
         if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or not len(frames):
             raise ValueError(
                 f"{name} must be non-empty uint8 [T, H, W, 3]; got {frames.dtype} {frames.shape}"
             )
-    height = agent_frames.shape[1]
+    height = max(agent_frames.shape[1], min_height)
+    agent_frames = _resize(agent_frames, height)
     expert_frames = _resize(expert_frames, height)
     index = np.minimum(np.arange(len(agent_frames)), len(expert_frames) - 1)
     video = np.concatenate([agent_frames, expert_frames[index]], axis=2)
@@ -181,12 +186,12 @@ def write_side_by_side_video(
     if not writer.isOpened():
         os.unlink(tmp)
         raise RuntimeError(f"OpenCV cannot open an mp4v writer for {tmp}")
-    scale = max(height / 256, 0.25)
+    scale = 0.6 * height / 256
     for frame in video:
         bgr = np.ascontiguousarray(frame[..., ::-1])
         for k, label in enumerate(labels):
-            x = k * agent_frames.shape[2] + 2
-            cv2.putText(bgr, label, (x, max(int(12 * scale * 2), 8)), cv2.FONT_HERSHEY_SIMPLEX,
+            x = k * agent_frames.shape[2]
+            cv2.putText(bgr, label, (x + 4, int(22 * height / 256)), cv2.FONT_HERSHEY_SIMPLEX,
                         scale, (255, 255, 255), 1, cv2.LINE_AA)
         writer.write(bgr)
     writer.release()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 import os
 from collections.abc import Sequence
 
@@ -90,11 +91,16 @@ class ATNet(EmbeddingNet):
         freeze_backbone: bool | None = None,
         width: int | None = None,
     ) -> None:
-        chosen = tuple(sorted(set(int(level) for level in levels)))
-        if not chosen or not set(chosen) <= set(LEVELS) or len(chosen) != len(levels):
-            raise ValueError(
-                f"levels must be a non-empty subset of {LEVELS} without repeats, got {levels!r}"
-            )
+        expected = f"levels must be a non-empty subset of {LEVELS} without repeats, got {levels!r}"
+        try:
+            given = [operator.index(level) for level in levels]
+        except TypeError:
+            raise ValueError(expected) from None
+        chosen = tuple(sorted(set(given)))
+        if isinstance(levels, str) or not chosen or not set(chosen) <= set(LEVELS):
+            raise ValueError(expected)
+        if len(chosen) != len(given):
+            raise ValueError(expected)
         if normalization not in NORMALIZATIONS:
             raise ValueError(
                 f"normalization must be one of {list(NORMALIZATIONS)}, got {normalization!r}"

@@ -115,9 +115,11 @@ class EmbeddingNet(nn.Module):
                 f"{name} expects {expected}, got dtype {images.dtype} "
                 "(uint8 frames: use atnet_rl.data.frames_to_tensor)"
             )
-        outside = ~((images >= 0) & (images <= 1))
-        if outside.any():
-            bad = images[outside]
+        if images.shape[0] == 0:
+            raise ValueError(f"{name} expects {expected} with B >= 1, got an empty batch")
+        low, high = torch.aminmax(images)  # NaN propagates into both
+        if not (low >= 0 and high <= 1):
+            bad = images[~((images >= 0) & (images <= 1))]
             raise ValueError(
                 f"{name} expects {expected}; {bad.numel()} values are outside [0, 1] "
                 f"(min {images.nan_to_num(nan=0.0).min().item():.4g}, "

@@ -20,8 +20,14 @@ env:
                             # random: a new random layout per episode (harder, paper's dataset)
 
 demos:
-  root: runs/datasets/ddpg_pour  # where the demo dataset is recorded (reused when present)
-  preset: small             # envs.make_dataset preset: small (this recipe's default), default, paper
+  root: runs/datasets/ddpg_pour  # where the embedding's demo dataset is recorded (reused when present)
+  preset: null              # a named envs.make_dataset preset (default | paper); null: the counts below
+  counts:                   # demos per split when preset is null (this recipe's small dataset)
+    train: 24               # expert pours, third-person cameras round-robin over the seen set
+    train_failed: 6         # failed pours (miss, early, topple, shallow) added to train
+    val: 4                  # expert pours for the embedding's early stopping
+    test: 0                 # not needed by this recipe (recipes/evaluate_embedding.py uses them)
+    test_unseen: 0          # idem, unseen cameras
   workers: 2                # processes recording demos
 
 embedding:
@@ -29,7 +35,7 @@ embedding:
   checkpoints:              # trained embedding checkpoints; null: train one here (reused in runs/)
     atnet: null             # an ATNet checkpoint (best.pt of atnet_rl.train) at env.image_size
     tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
-  config_dir: recipes/configs/embedding  # train_embedding configs: base.yaml + atnet.yaml / tcn.yaml
+  config_dir: recipes/configs/embedding  # train_embedding configs (base.yaml + atnet.yaml / tcn.yaml); relative to the repo
   output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/
   iterations: 600           # embedding training iterations (train.max_iterations; early stopping may end sooner)
   eval_every: 100           # validation alignment error every so many iterations (train.eval_every)
@@ -99,6 +105,7 @@ presets:
     env:
       image_size: 299
     demos:
+      root: runs/datasets/pour_paper
       preset: paper
     embedding:
       iterations: 60000

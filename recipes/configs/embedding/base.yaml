@@ -15,6 +15,8 @@ run:
 data:
   root: runs/datasets/pour  # dataset: <root>/<split>/<name>/view<k>.mp4 (ours, envs.make_dataset)
                             # or <root>/videos/<split>/<name>_view<k>.mov (Multi-view Pouring naming)
+  record: default           # the recipes record the pour dataset (envs.make_dataset preset) when
+                            # data.root does not exist; null: never record
   train_split: train        # split trained on
   val_split: val            # split for the validation alignment error (early stopping)
   sequences_per_batch: 2    # S: sequences per batch
@@ -31,6 +33,7 @@ embedding:                  # the net; the keys are the ATNet / TCN constructor'
   normalization: sigmoid    # ATNet only: sigmoid (paper) | softmax (ablation)
   extended: false           # ATNet only: two more conv layers (the "extended" ablation)
   width: null               # ATNet only: channels of the extra conv stages; null: backbone default
+  bn_momentum: null         # TCN only: batch-norm momentum; null: the reference's 0.001
   embedding_dim: 32         # embedding width
   image_size: 64            # square input size in px; frames are resized to it
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
