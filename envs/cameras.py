@@ -9,8 +9,8 @@
 - ``unseen_<i>`` (held out, for the ``test_unseen`` split): yaws ``UNSEEN_YAWS`` x distances
   ``UNSEEN_DISTANCES``, between the seen ones, same index rule.
 
-All third-person cameras look down at ``PITCH_DEG`` and share one field of view. Cameras are fixed in
-the world (the robot base offset moves the robot, not the cameras).
+All third-person cameras look down at ``PITCH_DEG`` and share one field of view. Cameras are fixed
+in the world (the robot base offset moves the robot, not the cameras).
 """
 
 from __future__ import annotations

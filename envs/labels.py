@@ -6,7 +6,7 @@ They follow the attributes of the real Multi-view Pouring dataset (REFERENCE.md 
 ``within_distance`` {0, 1}    the source cup's middle is within ``POUR_DISTANCE`` (horizontally) of
                               the target cup's centre (real dataset: ``distance``).
 ``tilt`` {0, 1, 2, 3}         the source cup's signed tilt, bucketed like ``container_angle``
-                              {-45, 0, 45, 90} degrees: 0 = tilted >= 22.5 deg *away* from the target,
+                              {-45, 0, 45, 90} deg: 0 = tilted >= 22.5 deg *away* from the target,
                               1 = within 22.5 deg of upright, 2 = 22.5-67.5 deg towards the target,
                               3 = >= 67.5 deg towards it. The sign is that of the horizontal lean of
                               the cup's opening projected on the direction to the target.

@@ -3,8 +3,8 @@
 A demo has two views, like the paper's simulated dataset: ``view0`` = the fixed first-person camera,
 ``view1`` = one third-person camera (seen set for train/val/test, unseen set for test_unseen). Frame
 t is the world after t steps (frame 0 right after reset), so a demo of ``max_episode_steps`` steps
-has ``max_episode_steps + 1`` frames, each with its labels (``envs.labels``). Demos are recorded with
-``terminate_on_failure=False``: a toppled target stays in the video until the end.
+has ``max_episode_steps + 1`` frames, each with its labels (``envs.labels``). Demos are recorded
+with ``terminate_on_failure=False``: a toppled target stays in the video until the end.
 
 Splits (``make_dataset``): ``train`` holds expert and failed pours, ``val`` at least one expert
 pour per seen third-person camera, ``test`` expert pours from seen cameras, ``test_unseen`` expert

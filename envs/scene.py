@@ -97,8 +97,8 @@ def _cup_urdf_link(name: str, cup: CupGeometry, rgba: tuple[float, ...]) -> str:
     inertia = cup.mass * (cup.half_width * 2) ** 2 / 6
     return (
         f'<link name="{name}"><inertial><origin xyz="0 0 {cup.height / 3:g}"/>'
-        f'<mass value="{cup.mass:g}"/><inertia ixx="{inertia:g}" iyy="{inertia:g}" izz="{inertia:g}"'
-        f' ixy="0" ixz="0" iyz="0"/></inertial>{"".join(parts)}</link>'
+        f'<mass value="{cup.mass:g}"/><inertia ixx="{inertia:g}" iyy="{inertia:g}"'
+        f' izz="{inertia:g}" ixy="0" ixz="0" iyz="0"/></inertial>{"".join(parts)}</link>'
     )
 
 
@@ -170,8 +170,8 @@ def _compound_cup_body(bc: BulletClient, cup: CupGeometry, rgba, position, mass:
         visualFramePositions=centres,
         rgbaColors=[list(rgba)] * len(boxes),
     )
-    # The centre of mass is the frame origin (the inner floor's centre): low, like a cup with a heavy
-    # base, and getBasePositionAndOrientation then returns the cup frame itself.
+    # The centre of mass is the frame origin (the inner floor's centre): low, like a cup with a
+    # heavy base, and getBasePositionAndOrientation then returns the cup frame itself.
     return bc.createMultiBody(
         baseMass=mass,
         baseCollisionShapeIndex=col,
@@ -260,7 +260,7 @@ def _spawn_beads(bc: BulletClient, robot: int, num_beads: int) -> tuple[int, ...
 def quaternion_from_axes(
     x_axis: np.ndarray, z_axis: np.ndarray
 ) -> tuple[float, float, float, float]:
-    """pybullet quaternion (x, y, z, w) of the frame with the given x and z axes (orthonormalised)."""
+    """pybullet quaternion (x, y, z, w) of the frame with these x and z axes (orthonormalised)."""
     z = np.asarray(z_axis, dtype=float)
     z = z / np.linalg.norm(z)
     x = np.asarray(x_axis, dtype=float)

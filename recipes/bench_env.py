@@ -59,9 +59,8 @@ def bench_speed(image_size: int, steps: int, seed: int) -> None:
     )
     print(f"  steps/s (random actions)  wall {1e3 / step_ms[0]:7.1f}   cpu {1e3 / step_ms[1]:7.1f}")
     print(f"  step ms                   wall {step_ms[0]:7.2f}   cpu {step_ms[1]:7.2f}")
-    print(
-        f"  render ms/frame {image_size:>3} px    wall {render_ms[0]:7.2f}   cpu {render_ms[1]:7.2f}"
-    )
+    size = f"{image_size:>3}"
+    print(f"  render ms/frame {size} px    wall {render_ms[0]:7.2f}   cpu {render_ms[1]:7.2f}")
     print(f"  render ms/frame 128 px    wall {render128_ms[0]:7.2f}   cpu {render128_ms[1]:7.2f}")
     print(f"  physics ms/step           wall {physics_ms[0]:7.2f}   cpu {physics_ms[1]:7.2f}")
     print(f"  state+labels ms/step      wall {state_ms[0]:7.2f}   cpu {state_ms[1]:7.2f}")
