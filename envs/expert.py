@@ -99,6 +99,7 @@ class ScriptedExpert:
         self._move_q = HOME_JOINTS.copy()
         self._tilt = 0.0
         self._segment_index = -1
+        self._first_step = 0
 
     # -- geometry ------------------------------------------------------------------------------
 
@@ -193,6 +194,7 @@ class ScriptedExpert:
 
     def _start_episode(self) -> None:
         self._episode = self.env.episode_index
+        self._first_step = self.env.step_count
         self._segments = self._plan()
         self._ends = list(np.cumsum([s.steps for s in self._segments]))
         self._hold_q = self.env.joint_state()[0]
@@ -228,10 +230,11 @@ class ScriptedExpert:
 
     def __call__(self, obs) -> np.ndarray:
         env = self.env
-        if env.step_count == 0 and self._episode != env.episode_index:
+        if self._episode != env.episode_index:
+            # A new episode (or one joined midway): plan from where the arm is now.
             self._start_episode()
         q_now = np.asarray(obs["joint_pos"], dtype=float)
-        error = self._desired(env.step_count) - q_now
+        error = self._desired(env.step_count - self._first_step) - q_now
         # Joints 1, 4 and 6 turn through +-2 pi: take the short way round.
         error[WRAPPING] = (error[WRAPPING] + np.pi) % (2 * np.pi) - np.pi
         velocity = error * env.control_hz

@@ -18,15 +18,20 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-import numpy as np
-from tqdm import tqdm
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # `python recipes/bench_env.py` from a checkout without install
+    sys.path.insert(0, str(ROOT))
 
-import envs
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import envs  # noqa: E402
 
 
 def timed(fn, repeats: int) -> tuple[float, float]:

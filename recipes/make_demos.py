@@ -13,8 +13,13 @@ from __future__ import annotations
 
 import inspect
 import sys
+from pathlib import Path
 
-import envs
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # `python recipes/make_demos.py` from a checkout without install
+    sys.path.insert(0, str(ROOT))
+
+import envs  # noqa: E402
 
 DEFAULT_ROOT = "runs/datasets/pour"
 

@@ -69,3 +69,17 @@ def test_bad_arguments(env):
         envs.ScriptedExpert(env, failure="spill")
     with pytest.raises(TypeError, match="needs a PourEnv"):
         envs.ScriptedExpert(object())
+
+
+def test_expert_joining_midway_plans_from_there(env):
+    obs, _ = env.reset(seed=5)
+    for _ in range(4):
+        obs, *_ = env.step(np.zeros(6, np.float32))
+    expert = envs.ScriptedExpert(env, seed=5)
+    fraction = 0.0
+    for _ in range(env.max_episode_steps - 4):
+        obs, _, terminated, truncated, info = env.step(expert(obs))
+        fraction = info["beads_in_target"]
+        if terminated or truncated:
+            break
+    assert fraction >= 0.9
