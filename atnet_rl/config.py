@@ -71,7 +71,9 @@ def _set(cfg: DictConfig, key: str, value: Any, source: str) -> None:
 _MISSING = object()
 
 
-def apply_overrides(cfg: DictConfig, overrides: Iterable[str], source: str = "command line") -> None:
+def apply_overrides(
+    cfg: DictConfig, overrides: Iterable[str], source: str = "command line"
+) -> None:
     """Set dotted ``key=value`` pairs in place; values are parsed as YAML (``3`` is an int)."""
     for text in overrides:
         key, raw = _split_override(text)

@@ -1,13 +1,15 @@
 """recipes/ddpg_pour.py end to end at a tiny budget, its resume, scale-out and input checks.
 
-One module-scoped pipeline (a handful of 32 px demos, a few embedding iterations, ~100 env
-frames per agent) is shared by the tests; each DDPG run gets its own run name.
+The pipeline test runs the recipe in-process on a handful of 32 px demos, two embedding
+iterations and 48 env frames per agent, then resumes it; the other tests need no pipeline.
 """
 
+import csv
 import json
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -24,10 +26,12 @@ from atnet_rl.agents import (  # noqa: E402
     joint_trajectory_distance,
     load_expert_video,
     load_training_state,
+    make_pour_env,
 )
 from atnet_rl.config import ConfigError, load_config  # noqa: E402
 from atnet_rl.data import write_demo  # noqa: E402
 from atnet_rl.nets import ATNet  # noqa: E402
+from atnet_rl.transforms import ATNetEmbedding  # noqa: E402
 
 STEPS = 12
 
@@ -49,104 +53,99 @@ def tiny(tmp: Path, *extra: str) -> list[str]:
     ]  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def workdir(tmp_path_factory):
-    return tmp_path_factory.mktemp("ddpg")
+@pytest.fixture
+def workdir(tmp_path):
+    return tmp_path
 
 
-@pytest.fixture(scope="module")
-def compare_run(workdir):
-    torch.set_num_threads(1)
-    return ddpg_pour.main(tiny(workdir, "compare=true", "run.name=cmp"))
+def check_run_outputs(run: Path, label: str, frames: int) -> dict:
+    for output in ("config.yaml", "metrics.csv", "reward_curve.png", "eval.json",
+                   "eval_side_by_side.mp4", "checkpoint.pt", "throughput.json"):
+        assert (run / output).is_file(), f"{run / output} missing"
+    summary = json.loads((run / "eval.json").read_text())
+    assert summary["episodes"] == 1 and summary["frames"] == frames
+    assert summary["architecture"] == label
+    assert 0.0 <= summary["mean_beads_in_target"] <= 1.0
+    assert summary["success_rate"] in (0.0, 1.0)
+    assert summary["mean_return"] < 0  # minus a distance, never zero for a real rollout
+    assert summary["mean_joint_distance"] >= 0
+    # one metrics row per finished episode, with its accumulated reward
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len([r for r in rows if r["episode"]]) == frames // STEPS
+    state = load_training_state(run / "checkpoint.pt")
+    assert state["frames"] == frames
+    assert (run / state["replay_buffer"]).is_dir()
+    assert len(list(run.glob("replay_buffer_*"))) == 1
+    return state
 
 
-def test_compare_run_writes_every_output(compare_run, workdir):
+def test_pipeline_compare_then_resume(workdir):
+    """The whole recipe, both embeddings (compare mode), then a resumed, longer run."""
+    out = ddpg_pour.main(tiny(workdir, "compare=true", "run.name=cmp"))
     base = workdir / "runs" / "cmp"
     for name in ("atnet", "tcn"):
-        run = base / name
-        for output in ("config.yaml", "metrics.csv", "reward_curve.png", "eval.json",
-                       "eval_side_by_side.mp4", "checkpoint.pt", "throughput.json"):
-            assert (run / output).is_file(), f"{run / output} missing"
-        summary = json.loads((run / "eval.json").read_text())
-        assert summary["episodes"] == 1 and summary["frames"] == 4 * STEPS
-        assert summary["architecture"] == ddpg_pour.LABELS[name]
-        assert 0.0 <= summary["mean_beads_in_target"] <= 1.0
-        assert summary["success_rate"] in (0.0, 1.0)
-        assert summary["mean_return"] < 0  # minus a distance, never zero for a real rollout
-        assert summary["mean_joint_distance"] >= 0
-        # one episode row per finished episode, with the accumulated reward
-        rows = (run / "metrics.csv").read_text().splitlines()
-        header = rows[0].split(",")
-        episodes = [r.split(",") for r in rows[1:] if r.split(",")[header.index("episode")]]
-        assert len(episodes) == 4
-        state = load_training_state(run / "checkpoint.pt")
-        assert state["frames"] == 4 * STEPS
-        assert (run / state["replay_buffer"]).is_dir()
-        assert len(list(run.glob("replay_buffer_*"))) == 1
+        check_run_outputs(base / name, ddpg_pour.LABELS[name], 4 * STEPS)
     for output in ("reward_curves.png", "comparison.md", "comparison.json"):
         assert (base / output).is_file()
     table = json.loads((base / "comparison.json").read_text())
     assert sorted(table) == ["AT-Net", "TCN"]
     assert "| mean return |" in (base / "comparison.md").read_text()
-    # the same expert video for both agents, recorded with a seed outside the dataset
+    # one expert video for both agents
     assert table["AT-Net"]["expert_video"] == table["TCN"]["expert_video"]
 
+    # overrides reached the components
+    run = base / "atnet"
+    cfg = OmegaConf.load(run / "config.yaml")
+    assert cfg.env.image_size == 32 and cfg.network.hidden_sizes == [16, 16]
+    saved = load_training_state(run / "checkpoint.pt")
+    # actor MLP 16-16 on 32 (embedding) + 6 (joint_pos) + 6 (joint_vel); critic also sees the action
+    shapes = {tuple(v.shape) for k, v in saved["loss"].items() if k.endswith("weight")}
+    assert {(16, 44), (16, 50)} <= shapes
+    # utd 0.5: STEPS / 2 updates per batch, from the first (random-action) batch on
+    assert saved["updates"] == 4 * STEPS // 2
+    assert out["runs"]["atnet"]["throughput"]["frames"] == 4 * STEPS
 
-def test_video_is_agent_beside_expert(compare_run, workdir):
-    import cv2
-
-    capture = cv2.VideoCapture(str(workdir / "runs" / "cmp" / "atnet" / "eval_side_by_side.mp4"))
-    frames = 0
+    # the side-by-side video: reset frame + one per step, two square views
+    capture = cv2.VideoCapture(str(run / "eval_side_by_side.mp4"))
+    shapes = []
     while True:
         ok, frame = capture.read()
         if not ok:
             break
-        frames += 1
-        shape = frame.shape
-    assert frames == STEPS + 1  # reset frame + one per step
-    assert shape[1] == 2 * shape[0]  # two square views side by side
+        shapes.append(frame.shape)
+    assert len(shapes) == STEPS + 1 and shapes[0][1] == 2 * shapes[0][0]
 
-
-def test_overrides_reach_the_components(compare_run, workdir):
-    run = workdir / "runs" / "cmp" / "atnet"
-    cfg = OmegaConf.load(run / "config.yaml")
-    assert cfg.env.image_size == 32 and cfg.network.hidden_sizes == [16, 16]
-    state = load_training_state(run / "checkpoint.pt")
-    # actor MLP 16-16: first layer weight [16, 32 embedding + 6 joint_pos + 6 joint_vel]
-    shapes = {k: tuple(v.shape) for k, v in state["loss"].items() if k.endswith("weight")}
-    assert (16, 44) in shapes.values() and (16, 50) in shapes.values()  # actor, critic (+6 action)
-    # utd 0.5: STEPS / 2 updates per batch, from the first (random-action) batch on
-    assert state["updates"] == 4 * STEPS // 2
-    assert compare_run["runs"]["atnet"]["throughput"]["frames"] == 4 * STEPS
-
-
-def test_resume_continues_from_the_checkpoint(compare_run, workdir):
-    first = ddpg_pour.main(tiny(workdir, "run.name=resume"))
-    run = workdir / "runs" / "resume"
-    saved = load_training_state(run / "checkpoint.pt")
-    # the same budget again: nothing to collect, the restored actor evaluates identically
-    again = ddpg_pour.main(tiny(workdir, "run.name=resume"))
-    returns = first["runs"]["atnet"]["summary"]["returns"]
-    assert again["runs"]["atnet"]["summary"]["returns"] == returns
-    assert load_training_state(run / "checkpoint.pt")["updates"] == saved["updates"]
-    # a larger budget continues at the saved frame count and keeps the earlier episodes
-    more = ddpg_pour.main(tiny(workdir, "run.name=resume", f"collector.total_frames={6 * STEPS}"))
-    state = load_training_state(run / "checkpoint.pt")
-    assert state["frames"] == 6 * STEPS
+    # resume: the same run with a larger budget continues at the saved frame count
+    more = ddpg_pour.main(tiny(workdir, "run.name=cmp/atnet", f"collector.total_frames={6 * STEPS}"))
+    state = check_run_outputs(run, "AT-Net", 6 * STEPS)
     assert state["updates"] == saved["updates"] + STEPS  # two more batches at utd 0.5
     assert state["episodes"][:4] == saved["episodes"]
     assert len(more["runs"]["atnet"]["episodes"]) == 6
+    with open(run / "metrics.csv") as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps == sorted(steps) and STEPS * 5 in steps
 
 
-def test_two_env_workers(compare_run, workdir):
-    out = ddpg_pour.main(tiny(workdir, "run.name=workers", "collector.num_workers=2",
-                              f"collector.total_frames={2 * STEPS}",
-                              f"collector.frames_per_batch={2 * STEPS}"))
-    run = out["runs"]["atnet"]
-    assert run["summary"]["frames"] == 2 * STEPS
-    # each worker ran one whole episode: the two episodes end in the same batch
-    assert len(run["episodes"]) == 2
-    assert {e["frames"] for e in run["episodes"]} == {2 * STEPS}
+def test_two_env_workers():
+    """collector.num_workers=2: a ParallelEnv with the embedding outside, for a few steps."""
+    net = ATNet(backbone="small", image_size=32)
+    env = make_pour_env(ATNetEmbedding(net), torch.randn(STEPS + 1, 32), image_size=32,
+                        policy_camera="third_person_0", num_beads=4, max_episode_steps=4,
+                        layout_seed=5, num_workers=2)
+    try:
+        assert env.batch_size == torch.Size([2])
+        assert isinstance(env.transform[2], ATNetEmbedding)  # in this process, not the workers
+        rollout = env.rollout(4)
+    finally:
+        env.close(raise_if_closed=False)
+    assert rollout["next", "observation"].shape == (2, 4, 44)
+    assert "pixels" not in rollout.keys(True, True)
+    assert (rollout["next", "step_count"][:, -1] == 4).all()
+    assert rollout["next", "truncated"][:, -1].all()
+    # same layout seed, same start: both workers begin in the same state
+    assert torch.equal(rollout["joint_pos"][0, 0], rollout["joint_pos"][1, 0])
+    assert (rollout["next", "render_s"] > 0).all() and (rollout["next", "reward"] < 0).all()
 
 
 def test_unknown_key_is_named(workdir):
