@@ -427,7 +427,8 @@ def evaluate_checkpoints(
         checkpoints: checkpoint files.
         data_root: the dataset root.
         out_dir: gets ``table.md``, ``table.json`` and the figures.
-        names: table names, one per checkpoint (default: the run names stored in them).
+        names: table names, one per checkpoint (default: the run names stored in them; a
+            repeated name gets ``_2``, ``_3``, ... appended).
         **kwargs: passed to :func:`evaluate_checkpoint` (splits, attributes, device, ...).
 
     Raises:
@@ -440,10 +441,16 @@ def evaluate_checkpoints(
     missing = [str(c) for c in checkpoints if not Path(c).is_file()]
     if missing:
         raise FileNotFoundError(f"checkpoint files not found: {missing}")
+    chosen = list(names) if names else [
+        _checkpoint_name(read_checkpoint(c), Path(c)) for c in checkpoints
+    ]
+    seen: dict[str, int] = {}
+    for i, name in enumerate(chosen):  # unique names keep the figure files apart
+        seen[name] = seen.get(name, 0) + 1
+        if seen[name] > 1:
+            chosen[i] = f"{name}_{seen[name]}"
     rows = [
-        evaluate_checkpoint(
-            c, data_root, name=names[i] if names else None, figures_dir=out_dir, **kwargs
-        )
+        evaluate_checkpoint(c, data_root, name=chosen[i], figures_dir=out_dir, **kwargs)
         for i, c in enumerate(checkpoints)
     ]
     write_tables(rows, out_dir)

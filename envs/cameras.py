@@ -1,6 +1,7 @@
 """Cameras of the pour world, after the paper's Fig. 3.
 
-- ``first_person``: fixed, behind and above the robot base, looking over the arm at the table.
+- ``first_person``: fixed, behind and above the robot base, looking past its left shoulder at the
+  table.
 - ``third_person_<i>`` (the *seen* set, used for train/val/test and the policy camera): on a circle
   around the workspace centre ``WORKSPACE_CENTRE``, facing the robot, at the yaw angles
   ``SEEN_YAWS`` x distances ``SEEN_DISTANCES``; index ``i = yaw_index * len(SEEN_DISTANCES) +
@@ -62,7 +63,9 @@ def _grid(prefix: str, yaws: tuple[float, ...], distances: tuple[float, ...]) ->
     ]
 
 
-_FIRST_PERSON_SPEC = CameraSpec("first_person", (-0.3, -0.2, 1.0), (0.45, 0.05, 0.05), 50.0)
+# Behind the robot base and over its left shoulder (+y): the expert pours towards +y, so from here
+# the target cup is in front of the arm during the pour instead of hidden behind it.
+_FIRST_PERSON_SPEC = CameraSpec("first_person", (-0.1, 0.45, 0.8), (0.4, -0.02, 0.12), 50.0)
 _SEEN = _grid("third_person", SEEN_YAWS, SEEN_DISTANCES)
 _UNSEEN = _grid("unseen", UNSEEN_YAWS, UNSEEN_DISTANCES)
 

@@ -17,7 +17,7 @@ generator (``seed``), as is the tilt angle.
 Failure kinds (the paper's failed demonstrations):
     ``"miss"``: the whole pour happens ``MISS_DISTANCE`` beside the target (along the pour axis).
     ``"early"``: the pour starts on the way, ``EARLY_DISTANCE`` short of the pour point (towards the
-        robot); the arm then carries the empty cup on to the target.
+        robot); the arm then carries the empty cup on to above the target.
     ``"topple"``: the cup sweeps low across the target and knocks it over.
     ``"shallow"``: a normal approach, but the cup tilts only ~25-35 degrees.
 """
@@ -180,7 +180,8 @@ class ScriptedExpert:
                 wait,
                 Segment("move", self._jitter(18), start, early_at),
                 *pour,
-                Segment("move", self._jitter(16), early_at, pour_at),
+                # Above the pour point: carrying the cup on at pour height can clip the target.
+                Segment("move", self._jitter(16), early_at, pour_at + 0.08 * UP),
                 Segment("hold", 100),
             ]
         return [

@@ -1,8 +1,10 @@
 """PourEnv: an xArm6 pours beads from a cup on its flange into a cup on a table (pybullet).
 
 Control: ``control_hz`` (default 20 Hz) actions; each is held for ``physics_hz / control_hz``
-physics steps of ``1 / physics_hz`` s (default 120 Hz, 10 solver iterations: the coarsest setting at
-which 30 beads pour without tunnelling, measured in recipes/bench_env.py).
+physics steps of ``1 / physics_hz`` s (default 120 Hz, 10 solver iterations). Chosen by a sweep
+during development: at 120 Hz / 10 iterations a scripted pour lands every bead in the target (beads
+carry continuous collision detection) and the 6 substeps of a control step cost ~4-6 ms of CPU;
+240 Hz costs twice as much, 60 Hz lost beads.
 
 Action: float32 [6] in [-1, 1], one per arm joint (joint1..joint6); joint ``j`` is driven at
 ``action[j] * MAX_JOINT_VELOCITY[j]`` rad/s by pybullet's velocity motor with the joint's effort

@@ -224,6 +224,23 @@ def build_scene(
     return SceneIds(table=table, robot=robot, target_cup=target, beads=beads)
 
 
+def _icosahedron(radius: float) -> tuple[list[list[float]], list[int]]:
+    """Vertices and triangle indices (counter-clockwise seen from outside) of an icosahedron."""
+    g = (1 + 5**0.5) / 2
+    v = np.array(
+        [[-1, g, 0], [1, g, 0], [-1, -g, 0], [1, -g, 0], [0, -1, g], [0, 1, g],
+         [0, -1, -g], [0, 1, -g], [g, 0, -1], [g, 0, 1], [-g, 0, -1], [-g, 0, 1]],
+        dtype=float,
+    )  # fmt: skip
+    v *= radius / np.linalg.norm(v, axis=1, keepdims=True)
+    faces = [
+        0, 11, 5, 0, 5, 1, 0, 1, 7, 0, 7, 10, 0, 10, 11, 1, 5, 9, 5, 11, 4, 11, 10, 2, 10, 7, 6,
+        7, 1, 8, 3, 9, 4, 3, 4, 2, 3, 2, 6, 3, 6, 8, 3, 8, 9, 4, 9, 5, 2, 4, 11, 6, 2, 10, 8, 6,
+        7, 9, 8, 1,
+    ]  # fmt: skip
+    return v.tolist(), faces
+
+
 def _spawn_beads(bc: BulletClient, robot: int, num_beads: int) -> tuple[int, ...]:
     pos, orn = bc.getLinkState(robot, CUP_LINK, computeForwardKinematics=True)[4:6]
     spacing = 2 * BEAD_RADIUS + 0.002
@@ -236,8 +253,13 @@ def _spawn_beads(bc: BulletClient, robot: int, num_beads: int) -> tuple[int, ...
         for y in offsets
     ][:num_beads]
     col = bc.createCollisionShape(pybullet.GEOM_SPHERE, radius=BEAD_RADIUS)
+    # Seen as icosahedra (20 faces): a bead is a few pixels wide at our sizes, and pybullet's
+    # sphere mesh costs TinyRenderer ~0.5 ms per frame for 30 beads.
+    vertices, faces = _icosahedron(BEAD_RADIUS)
     visuals = [
-        bc.createVisualShape(pybullet.GEOM_SPHERE, radius=BEAD_RADIUS, rgbaColor=list(c))
+        bc.createVisualShape(
+            pybullet.GEOM_MESH, vertices=vertices, indices=faces, rgbaColor=list(c)
+        )
         for c in BEAD_COLORS
     ]
     beads = []

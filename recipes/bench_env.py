@@ -6,7 +6,7 @@ step, label/state ms per step, reset ms; then the scripted expert's success rate
 beads in the target, target standing) over ``--expert-seeds`` seeds and each failure kind's mean
 fill fraction (and how often it toppled the target) over ``--failure-seeds`` seeds. With
 ``--dataset`` it also records the default dataset into a temporary directory and prints the wall
-time, the size on disk and the peak memory of the recording processes together.
+time, the size on disk and the peak memory (PSS) of the recording processes together.
 
 Examples:
     python recipes/bench_env.py
@@ -111,17 +111,19 @@ def bench_expert(expert_seeds: int, failure_seeds: int, max_episode_steps: int) 
     env.close()
 
 
-def _tree_rss_bytes(pid: int) -> int:
-    """Resident memory of ``pid`` and all its descendants (Linux /proc)."""
+def _tree_memory_bytes(pid: int) -> int:
+    """Proportional set size (PSS: shared pages split between their users) of ``pid`` and all its
+    descendants, from Linux /proc; summing plain RSS would count shared libraries once per
+    process."""
     total, todo = 0, [pid]
     while todo:
         p = todo.pop()
         try:
-            with open(f"/proc/{p}/statm") as f:
-                total += int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+            with open(f"/proc/{p}/smaps_rollup") as f:
+                total += next(int(line.split()[1]) for line in f if line.startswith("Pss:")) * 1024
             with open(f"/proc/{p}/task/{p}/children") as f:
                 todo.extend(int(c) for c in f.read().split())
-        except OSError:
+        except (OSError, StopIteration):
             continue
     return total
 
@@ -132,7 +134,7 @@ def bench_dataset(workers: int, seed: int) -> None:
 
     def watch() -> None:
         while not done.is_set():
-            peak[0] = max(peak[0], _tree_rss_bytes(os.getpid()))
+            peak[0] = max(peak[0], _tree_memory_bytes(os.getpid()))
             time.sleep(0.2)
 
     watcher = threading.Thread(target=watch, daemon=True)
@@ -148,7 +150,7 @@ def bench_dataset(workers: int, seed: int) -> None:
         demos = len(list((root / "demos").glob("*/*/meta.json")))
         print(
             f"dataset (default preset, {workers} workers): {demos} demos in {elapsed:.1f} s, "
-            f"{size / 2**20:.1f} MiB on disk, peak memory of all processes "
+            f"{size / 2**20:.1f} MiB on disk, peak memory (PSS) of all processes "
             f"{peak[0] / 2**30:.2f} GiB"
         )
     finally:

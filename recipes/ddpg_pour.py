@@ -214,6 +214,7 @@ def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path) -> Path:
         f"embedding.image_size={size}",
         f"train.max_iterations={cfg.embedding.iterations}",
         f"train.eval_every={cfg.embedding.eval_every}",
+        f"train.num_threads={cfg.num_threads}",
         f"logger.wandb={cfg.logger.use_wandb}",
         *(["preset=paper"] if cfg.embedding.paper_preset else []),
         *([f"embedding.pretrained={cfg.embedding.pretrained}"] if cfg.embedding.pretrained else []),
@@ -251,6 +252,7 @@ def train_ddpg(
         num_beads=int(cfg.env.num_beads),
         max_episode_steps=int(cfg.env.max_episode_steps),
         layout_seed=layout_seed,
+        terminate_on_failure=bool(cfg.env.terminate_on_failure),
         reward_scale=float(cfg.reward.scale),
         reward_window=int(cfg.reward.window),
         reward_normalize=bool(cfg.reward.normalize),
@@ -511,6 +513,8 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     cfg = load_config(config_path, list(overrides))
     architectures = ["atnet", "tcn"] if cfg.compare else [str(cfg.embedding.architecture)]
     user_video = check_inputs(cfg, architectures)
+    if int(cfg.num_threads) > 0:
+        torch.set_num_threads(int(cfg.num_threads))
     stages = StageTimer()
     started = time.perf_counter()
 

@@ -117,7 +117,8 @@ def test_pipeline_compare_then_resume(workdir):
     assert len(shapes) == STEPS + 1 and shapes[0][1] == 2 * shapes[0][0]
 
     # resume: the same run with a larger budget continues at the saved frame count
-    more = ddpg_pour.main(tiny(workdir, "run.name=cmp/atnet", f"collector.total_frames={6 * STEPS}"))
+    longer = f"collector.total_frames={6 * STEPS}"
+    more = ddpg_pour.main(tiny(workdir, "run.name=cmp/atnet", longer))
     state = check_run_outputs(run, "AT-Net", 6 * STEPS)
     assert state["updates"] == saved["updates"] + STEPS  # two more batches at utd 0.5
     assert state["episodes"][:4] == saved["episodes"]

@@ -241,3 +241,11 @@ def test_to_frame_inverts_the_pose(x_axis, z_axis, point):
     # The frame's z axis is z normalised: the point's z coordinate is its projection on it.
     assert local[2] == pytest.approx(np.dot(point, z / np.linalg.norm(z)), abs=1e-9)
     assert np.linalg.norm(local) == pytest.approx(np.linalg.norm(point), abs=1e-9)
+
+
+def test_cup_driven_out_of_the_workspace_terminates(env):
+    env.reset(seed=0)
+    # Swing the arm round to face backwards: the cup ends up behind the robot base.
+    env.client.resetJointState(env.scene.robot, 1, np.pi)
+    _, _, terminated, _, info = env.step(np.zeros(6))
+    assert terminated and info["source_cup_lost"] and not info["target_toppled"]

@@ -117,12 +117,18 @@ def make_base_env(
     num_beads: int = 30,
     max_episode_steps: int = 100,
     layout_seed: int | None = None,
+    terminate_on_failure: bool = False,
 ) -> GymWrapper:
     """One pour world as a TorchRL env: ``pixels``, ``joint_pos``, ``joint_vel`` and the info
     entries ``beads_in_target``, ``render_s``, ``step_s`` (float32 scalars) in every step.
 
     Module level and keyword-only in use so that ``functools.partial(make_base_env, ...)``
     pickles into :class:`~torchrl.envs.ParallelEnv` workers.
+
+    ``terminate_on_failure`` defaults to ``False`` here (PourEnv's default is ``True``): the
+    expert-alignment reward is negative at every step, so an episode that ends when the target
+    cup is knocked over would pay the agent for knocking it over early. Fixed-length episodes
+    compare the agent with the whole expert video instead.
     """
     import envs  # the pybullet world; imported here so that workers import it themselves
 
@@ -132,6 +138,7 @@ def make_base_env(
         num_beads=num_beads,
         max_episode_steps=max_episode_steps,
         render_mode="rgb_array",
+        terminate_on_failure=terminate_on_failure,
     )
     wrapped = GymWrapper(TimedPourEnv(env, layout_seed), from_pixels=False, pixels_only=False)
     spec = {key: Unbounded(shape=(), dtype=torch.float32) for key in INFO_KEYS}
@@ -147,6 +154,7 @@ def make_pour_env(
     num_beads: int,
     max_episode_steps: int,
     layout_seed: int | None,
+    terminate_on_failure: bool = False,
     num_workers: int = 1,
     reward_scale: float = 1.0,
     reward_window: int = 0,
@@ -158,8 +166,8 @@ def make_pour_env(
         embedding (ATNetEmbedding): the embedding transform; one instance per env (a transform
             belongs to one env), several may share one network.
         expert (Tensor): the expert trajectory ``[T, D]`` for :class:`ExpertAlignmentReward`.
-        image_size, policy_camera, num_beads, max_episode_steps, layout_seed: see
-            :func:`make_base_env`.
+        image_size, policy_camera, num_beads, max_episode_steps, layout_seed,
+            terminate_on_failure: see :func:`make_base_env`.
         num_workers (int): ``1``: the env in this process; ``n > 1``: a
             :class:`~torchrl.envs.ParallelEnv` of ``n`` worker processes (batch size ``[n]``)
             with every transform in this process.
@@ -184,6 +192,7 @@ def make_pour_env(
         num_beads=num_beads,
         max_episode_steps=max_episode_steps,
         layout_seed=layout_seed,
+        terminate_on_failure=terminate_on_failure,
     )
     base = make() if num_workers == 1 else ParallelEnv(num_workers, make)
     transforms = Compose(

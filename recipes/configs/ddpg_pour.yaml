@@ -4,6 +4,7 @@
 # Defaults: the whole pipeline in about a quarter of an hour on two CPU cores.
 
 seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
+num_threads: 0              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default
 compare: false              # true: also run the same job with the TCN embedding; one figure for both
 
 run:
@@ -18,6 +19,8 @@ env:
   max_episode_steps: 80     # steps per episode (StepCounter truncates); the scripted pour is done by ~70
   layout: expert            # expert: every episode starts in the expert video's scene layout;
                             # random: a new random layout per episode (harder, paper's dataset)
+  terminate_on_failure: false  # true: end an episode when the target topples or the cup leaves the
+                            # workspace; off because the all-negative reward would pay for ending early
 
 demos:
   root: runs/datasets/ddpg_pour  # where the embedding's demo dataset is recorded (reused when present)
@@ -37,8 +40,8 @@ embedding:
     tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
   config_dir: recipes/configs/embedding  # train_embedding configs (base.yaml + atnet.yaml / tcn.yaml); relative to the repo
   output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/
-  iterations: 600           # embedding training iterations (train.max_iterations; early stopping may end sooner)
-  eval_every: 100           # validation alignment error every so many iterations (train.eval_every)
+  iterations: 300           # embedding training iterations (train.max_iterations; early stopping may end sooner)
+  eval_every: 50            # validation alignment error every so many iterations (train.eval_every)
   paper_preset: false       # true: the embedding trainer's preset=paper (Inception-v3 at 299 px)
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
   overrides: []             # extra key=value overrides for the embedding trainer's config
@@ -51,7 +54,8 @@ expert:
 reward:
   scale: 1.0                # R_t = -scale * ||E_env(t) - E_expert(t)||
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
-  normalize: false          # divide by the expert's mean step distance
+  normalize: true           # divide by the expert's mean step distance: a constant factor (same optimum
+                            # as the paper's reward) that brings rewards to O(1) whatever the embedding's scale
 
 buffer:
   capacity: 100000          # transitions (embeddings + joints, no frames: ~0.5 kB each)
@@ -73,11 +77,11 @@ exploration:
   kind: ou                  # ou (Ornstein-Uhlenbeck, the DDPG paper's) | gaussian
   sigma: 0.3                # noise scale at the start (actions live in [-1, 1])
   sigma_end: 0.05           # noise scale once annealed
-  annealing_frames: 15000   # frames to anneal over
+  annealing_frames: 6000    # frames to anneal over
   theta: 0.15               # OU mean reversion
 
 collector:
-  total_frames: 12000       # env frames to collect (150 episodes of 80 steps)
+  total_frames: 7200        # env frames to collect (90 episodes of 80 steps)
   frames_per_batch: 80      # frames per collector batch (per iteration of the training loop)
   init_random_frames: 1000  # uniformly random actions first
   num_workers: 1            # >1: ParallelEnv workers (the embedding runs once, outside them)

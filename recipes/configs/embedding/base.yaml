@@ -78,6 +78,7 @@ presets:
       backbone: inception_v3
       image_size: 299
       pretrained: null      # set embedding.pretrained=/path/to/inception_v3_google.pth (ImageNet)
+      bn_momentum: null     # TCN: the reference's 0.001
     data:
       sequences_per_batch: 1  # TCN reference: one sequence, 16 steps, two views (32 images)
     optim:
@@ -86,3 +87,5 @@ presets:
       max_iterations: 250000
       eval_every: 1500
       patience: 20
+    eval:
+      frame_stride: 1
