@@ -81,6 +81,7 @@ presets:
       bn_momentum: null     # TCN: the reference's 0.001
     data:
       sequences_per_batch: 1  # TCN reference: one sequence, 16 steps, two views (32 images)
+      augment: true
     optim:
       lr: 1.0e-4            # TCN reference
     train:

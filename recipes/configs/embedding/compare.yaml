@@ -11,6 +11,9 @@ compare:
 train:
   max_iterations: 300       # iterations per net
   eval_every: 50            # validations per net: max_iterations / eval_every
+data:
+  augment: false            # no augmentation in this short budget: measured, with it neither net
+                            # moves off the chance loss ln(32) within the first hundreds of steps
 eval:
   frame_stride: 2           # validation embeds every 2nd frame (evaluation embeds all)
 embedding:
