@@ -4,7 +4,9 @@
 # Defaults: the whole pipeline in about a quarter of an hour on two CPU cores.
 
 seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
-num_threads: 0              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default
+num_threads: 1              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default.
+                            # 1: the MLP updates gain nothing from more, and oversubscribed shared cores
+                            # cost 20x (measured 46 ms vs 800 ms per DDPG update on 2 busy cores)
 compare: false              # true: also run the same job with the TCN embedding; one figure for both
 
 run:
@@ -77,11 +79,11 @@ exploration:
   kind: ou                  # ou (Ornstein-Uhlenbeck, the DDPG paper's) | gaussian
   sigma: 0.3                # noise scale at the start (actions live in [-1, 1])
   sigma_end: 0.05           # noise scale once annealed
-  annealing_frames: 6000    # frames to anneal over
+  annealing_frames: 10000   # frames to anneal over
   theta: 0.15               # OU mean reversion
 
 collector:
-  total_frames: 7200        # env frames to collect (90 episodes of 80 steps)
+  total_frames: 14400       # env frames to collect (180 episodes of 80 steps)
   frames_per_batch: 80      # frames per collector batch (per iteration of the training loop)
   init_random_frames: 1000  # uniformly random actions first
   num_workers: 1            # >1: ParallelEnv workers (the embedding runs once, outside them)
@@ -106,6 +108,7 @@ eval:
 
 presets:
   paper:                    # the paper's scale: GPU or a long night
+    num_threads: 0
     env:
       image_size: 299
     demos:
