@@ -33,7 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from atnet_rl.data import demo_exists, write_demo
+from atnet_rl.data import demo_exists, read_video, write_demo
 
 EXPERT_VIEW_FILE = "view0.mp4"
 
@@ -61,22 +61,10 @@ def read_video_frames(path: str | os.PathLike) -> np.ndarray:
     Raises:
         ExpertVideoError: the file does not exist, OpenCV cannot open it, or it has no frames.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ExpertVideoError(f"expert video {path} does not exist")
-    capture = cv2.VideoCapture(str(path))
-    if not capture.isOpened():
-        raise ExpertVideoError(f"expert video {path} cannot be opened by OpenCV (not a video?)")
-    frames = []
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-    capture.release()
-    if not frames:
-        raise ExpertVideoError(f"expert video {path} has no readable frames")
-    return np.stack(frames)
+    try:
+        return read_video(path)
+    except (FileNotFoundError, ValueError) as err:
+        raise ExpertVideoError(f"expert video: {err}") from err
 
 
 def load_expert_video(

@@ -9,7 +9,13 @@ Examples:
 from atnet_rl.data.augment import TCNAugmentation
 from atnet_rl.data.demo_format import demo_exists, read_labels, read_meta, view_file, write_demo
 from atnet_rl.data.sampler import TimeContrastiveSampler
-from atnet_rl.data.videos import FrameCache, MultiViewVideos, frames_to_tensor, square_frame
+from atnet_rl.data.videos import (
+    FrameCache,
+    MultiViewVideos,
+    frames_to_tensor,
+    read_video,
+    square_frame,
+)
 
 __all__ = [
     "FrameCache",
@@ -20,6 +26,7 @@ __all__ = [
     "frames_to_tensor",
     "read_labels",
     "read_meta",
+    "read_video",
     "square_frame",
     "view_file",
     "write_demo",

@@ -27,6 +27,7 @@ import os
 import re
 import warnings
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -91,6 +92,41 @@ def square_frame(
     shrink = frame.shape[0] > image_size
     interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
     return cv2.resize(frame, (image_size, image_size), interpolation=interpolation)
+
+
+def read_video(
+    path: str | os.PathLike, transform: Callable[[np.ndarray], np.ndarray] | None = None
+) -> np.ndarray:
+    """Every frame of a video file as ``uint8 [T, H, W, 3]`` RGB (decoded with OpenCV).
+
+    Args:
+        path: the video file.
+        transform: applied to each RGB frame as it is decoded (e.g. crop and resize), so a long
+            full-resolution video is never held in memory whole.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        ValueError: OpenCV cannot open it, or no frame decodes; the message names the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: video does not exist")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ValueError(f"{path}: OpenCV cannot open this video (corrupt or truncated?)")
+    frames: list[np.ndarray] = []
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+            frames.append(rgb if transform is None else transform(rgb))
+    finally:
+        cap.release()
+    if not frames:
+        raise ValueError(f"{path}: no frame could be decoded (empty or corrupt video?)")
+    return np.stack(frames)
 
 
 def _frame_count(path: Path) -> int:
@@ -394,21 +430,9 @@ class MultiViewVideos:
 
     def _decode(self, sequence: _Sequence, view: int) -> torch.Tensor:
         path = sequence.paths[view]
-        cap = cv2.VideoCapture(str(path))
-        if not cap.isOpened():
-            raise ValueError(f"{path}: OpenCV cannot open this video (corrupt or truncated?)")
-        frames: list[np.ndarray] = []
-        try:
-            while True:
-                ok, frame = cap.read()
-                if not ok:
-                    break
-                rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-                frames.append(square_frame(rgb, self.image_size, self.crop, self.side_pad))
-        finally:
-            cap.release()
-        if not frames:
-            raise ValueError(f"{path}: no frame could be decoded (corrupt video?)")
+        frames = read_video(
+            path, transform=lambda rgb: square_frame(rgb, self.image_size, self.crop, self.side_pad)
+        )
         expected = sequence.counts[view]
         if len(frames) != expected:
             warnings.warn(
@@ -423,7 +447,7 @@ class MultiViewVideos:
                     f"{sequence.name!r} differ by more than {self.max_length_diff} frames "
                     f"({sequence.counts}); the video is probably corrupt"
                 )
-        return torch.from_numpy(np.stack(frames))
+        return torch.from_numpy(frames)
 
     def __repr__(self) -> str:
         return (

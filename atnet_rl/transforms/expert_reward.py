@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -12,6 +11,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from atnet_rl.data import read_video
 from atnet_rl.transforms.embedding import ATNetEmbedding
 
 # Frames embedded per forward pass when building an expert trajectory from a video.
@@ -133,22 +133,7 @@ class ExpertAlignmentReward(Transform):
         cls, path: str | Path, embedding: ATNetEmbedding, **kwargs
     ) -> ExpertAlignmentReward:
         """Builds the reward from every frame of an expert video file (read with OpenCV, as RGB)."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"expert video not found: {path}")
-        capture = cv2.VideoCapture(str(path))
-        if not capture.isOpened():
-            raise ValueError(f"cannot open expert video {path}")
-        frames = []
-        while True:
-            ok, frame = capture.read()
-            if not ok:
-                break
-            frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-        capture.release()
-        if not frames:
-            raise ValueError(f"expert video {path} has no readable frames")
-        return cls.from_frames(np.stack(frames), embedding, **kwargs)
+        return cls.from_frames(read_video(path), embedding, **kwargs)
 
     def _reward(self, embedding: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
         steps, width = self.expert.shape
