@@ -42,8 +42,8 @@ embedding:
     tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
   config_dir: recipes/configs/embedding  # train_embedding configs (base.yaml + atnet.yaml / tcn.yaml); relative to the repo
   output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/
-  iterations: 300           # embedding training iterations (train.max_iterations; early stopping may end sooner)
-  eval_every: 50            # validation alignment error every so many iterations (train.eval_every)
+  iterations: 800           # embedding training iterations (train.max_iterations; early stopping may end sooner)
+  eval_every: 100           # validation alignment error every so many iterations (train.eval_every)
   paper_preset: false       # true: the embedding trainer's preset=paper (Inception-v3 at 299 px)
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
   overrides: []             # extra key=value overrides for the embedding trainer's config
@@ -83,7 +83,7 @@ exploration:
   theta: 0.15               # OU mean reversion
 
 collector:
-  total_frames: 14400       # env frames to collect (180 episodes of 80 steps)
+  total_frames: 20000       # env frames to collect (250 episodes of 80 steps)
   frames_per_batch: 80      # frames per collector batch (per iteration of the training loop)
   init_random_frames: 1000  # uniformly random actions first
   num_workers: 1            # >1: ParallelEnv workers (the embedding runs once, outside them)

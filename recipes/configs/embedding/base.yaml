@@ -22,7 +22,9 @@ data:
   sequences_per_batch: 2    # S: sequences per batch
   steps_per_sequence: 16    # K: time steps per sequence; a batch holds S*K (anchor, positive) pairs
   window: 580               # the K steps come from a window of this many consecutive frames (TCN)
-  augment: true             # TCN augmentation (zoom, brightness, saturation) per image
+  augment: false            # TCN augmentation (zoom, brightness, saturation) per image; off for
+                            # the CPU budget: measured, with it the small net stays at the chance
+                            # loss ln(32) for the first hundreds of steps (preset=paper: on)
   max_length_diff: 100      # drop sequences whose views differ by more frames than this
   cache_bytes: 1073741824   # decoded frames kept in memory per split (bytes)
 
@@ -33,7 +35,9 @@ embedding:                  # the net; the keys are the ATNet / TCN constructor'
   normalization: sigmoid    # ATNet only: sigmoid (paper) | softmax (ablation)
   extended: false           # ATNet only: two more conv layers (the "extended" ablation)
   width: null               # ATNet only: channels of the extra conv stages; null: backbone default
-  bn_momentum: null         # TCN only: batch-norm momentum; null: the reference's 0.001
+  bn_momentum: 0.1          # TCN only: batch-norm momentum; 0.1 (PyTorch's, as AT-Net's layers) for
+                            # CPU budgets of ~1000 steps, which the reference's 0.001 averages over;
+                            # null: the reference's 0.001 (preset=paper)
   embedding_dim: 32         # embedding width
   image_size: 64            # square input size in px; frames are resized to it
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
