@@ -54,7 +54,8 @@ expert:
   failure: null             # record a failed expert instead: miss | early | topple | shallow
 
 reward:
-  scale: 1.0                # R_t = -scale * ||E_env(t) - E_expert(t)||
+  scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)||; 0.1 keeps the critic's targets
+                            # O(100): measured, at 1.0 the default run's reward collapsed near episode 230
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
   normalize: true           # divide by the expert's mean step distance: a constant factor (same optimum
                             # as the paper's reward) that brings rewards to O(1) whatever the embedding's scale
