@@ -10,7 +10,7 @@ from envs.cameras import FIRST_PERSON, SEEN_CAMERAS, UNSEEN_CAMERAS, CameraSpec,
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES
 from envs.pour_env import MAX_JOINT_VELOCITY, PourEnv
-from envs.recording import DATASET_PRESETS, make_dataset, record_demo
+from envs.recording import DATASET_PRESETS, make_dataset, record_dataset_if_missing, record_demo
 
 __all__ = [
     "FIRST_PERSON",
@@ -25,6 +25,7 @@ __all__ = [
     "PourEnv",
     "camera_spec",
     "make_dataset",
+    "record_dataset_if_missing",
     "record_demo",
 ]
 

@@ -250,3 +250,15 @@ def make_dataset(
     finally:
         bar.close()
     return root
+
+
+def record_dataset_if_missing(
+    root: str | os.PathLike, preset: str | None, seed: int = 0, image_size: int = 64
+) -> Path:
+    """Record the pour dataset at ``root`` unless that folder exists (a user's own videos there are
+    never touched); ``preset=None`` never records. Returns ``root`` as a Path."""
+    root = Path(root)
+    if preset is not None and not root.exists():
+        print(f"{root} does not exist: recording the '{preset}' pour dataset there")
+        make_dataset(root, preset=preset, seed=seed, image_size=image_size)
+    return root

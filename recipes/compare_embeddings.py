@@ -29,12 +29,8 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
 
 def record_dataset_if_missing(cfg) -> None:
-    """Record the pour dataset into data.root (envs.make_dataset) when that folder is absent."""
-    root = Path(cfg.data.root)
-    if cfg.data.record is not None and not root.exists():
-        print(f"{root} does not exist: recording the '{cfg.data.record}' pour dataset there")
-        envs.make_dataset(root, preset=str(cfg.data.record), seed=int(cfg.seed),
-                          image_size=int(cfg.embedding.image_size))
+    envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
+                                   image_size=int(cfg.embedding.image_size))
 
 
 def main(argv: list[str]) -> ComparisonResult:
