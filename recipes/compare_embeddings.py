@@ -28,16 +28,13 @@ from atnet_rl.train import (
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
 
-def record_dataset_if_missing(cfg) -> None:
-    envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
-                                   image_size=int(cfg.embedding.image_size))
-
-
 def main(argv: list[str]) -> ComparisonResult:
     variant, overrides, positional = parse_cli(argv)
     if variant is not None or positional:
         raise SystemExit("use key=value overrides (compare.variants=[...] picks the nets)")
-    record_dataset_if_missing(load_embedding_config(CONFIG_DIR, None, overrides, job="compare"))
+    cfg = load_embedding_config(CONFIG_DIR, None, overrides, job="compare")
+    envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
+                                   image_size=int(cfg.embedding.image_size))
     result = compare_embeddings(CONFIG_DIR, overrides)
     print(result.markdown)
     print(f"tables, figures and runs in {result.out_dir}")

@@ -36,18 +36,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # `python recipes/ddpg_pour.py` from a checkout without install
-    sys.path.insert(0, str(ROOT))
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from torchrl.objectives import DDPGLoss, SoftUpdate
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-from torchrl.collectors import Collector  # noqa: E402
-from torchrl.objectives import DDPGLoss, SoftUpdate  # noqa: E402
-
-from atnet_rl import viz  # noqa: E402
-from atnet_rl.agents import (  # noqa: E402
+from atnet_rl import viz
+from atnet_rl.agents import (
     NOT_FOR_BUFFER,
     ExpertVideo,
     ForwardTimer,
@@ -65,13 +61,14 @@ from atnet_rl.agents import (  # noqa: E402
     save_training_state,
     write_side_by_side_video,
 )
-from atnet_rl.config import ConfigError, load_config, save_config, to_dict  # noqa: E402
-from atnet_rl.logging import RunLogger  # noqa: E402
-from atnet_rl.nets import EmbeddingNet, load_embedding_net  # noqa: E402
-from atnet_rl.replay import make_replay_buffer  # noqa: E402
-from atnet_rl.train import load_embedding_config, train_embedding  # noqa: E402
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward  # noqa: E402
+from atnet_rl.config import ConfigError, load_config, save_config, to_dict
+from atnet_rl.logging import RunLogger
+from atnet_rl.nets import EmbeddingNet, load_embedding_net
+from atnet_rl.replay import make_replay_buffer
+from atnet_rl.train import load_embedding_config, train_embedding
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 
+ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
 ARCHITECTURES = {"atnet": "ATNet", "tcn": "TCN"}  # config name -> checkpoint "architecture"
 LABELS = {"atnet": "AT-Net", "tcn": "TCN"}

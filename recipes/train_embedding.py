@@ -24,18 +24,14 @@ from atnet_rl.train import TrainResult, load_embedding_config, parse_cli, train_
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
 
-def record_dataset_if_missing(cfg) -> None:
-    envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
-                                   image_size=int(cfg.embedding.image_size))
-
-
 def main(argv: list[str]) -> TrainResult:
     variant, overrides, positional = parse_cli(argv)
     if positional:
         raise SystemExit(f"unexpected arguments {positional}; use key=value or config=NAME")
     cfg = load_embedding_config(CONFIG_DIR, variant, overrides)
     if int(os.environ.get("WORLD_SIZE", "1")) == 1:  # under torchrun, record the data first
-        record_dataset_if_missing(cfg)
+        envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
+                                       image_size=int(cfg.embedding.image_size))
     result = train_embedding(cfg)
     print(f"best checkpoint: {result.best_checkpoint} (step {result.best_step}, validation "
           f"alignment error {result.best_val_error:.4f})")
