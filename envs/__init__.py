@@ -6,6 +6,7 @@
 
 import gymnasium
 
+import envs.bullet  # noqa: F401  (first: imports pybullet without its banner)
 from envs.cameras import FIRST_PERSON, SEEN_CAMERAS, UNSEEN_CAMERAS, CameraSpec, camera_spec
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES

@@ -44,6 +44,7 @@ import pybullet
 from gymnasium import spaces
 from pybullet_utils.bullet_client import BulletClient
 
+from envs.bullet import connect
 from envs.cameras import CAMERAS, CameraRenderer, camera_spec
 from envs.labels import PourMeasures, PourState, measure
 from envs.scene import ARM_JOINTS, CUP_LINK, SceneIds, build_scene
@@ -128,7 +129,7 @@ class PourEnv(gymnasium.Env):
         self.render_size = render_size or image_size
         self.metadata = {**self.metadata, "render_fps": control_hz}
 
-        self._bc = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        self._bc = connect(gui)
         self._renderers: dict[int, CameraRenderer] = {}
         self._ids: SceneIds | None = None
         self._forces: list[float] = []

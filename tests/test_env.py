@@ -37,6 +37,16 @@ def test_make_registered_env_and_spaces():
     e.close()
 
 
+def test_connect_prints_nothing_and_leaves_stdout_working(capfd):
+    capfd.readouterr()
+    env = envs.PourEnv(image_size=16)
+    env.close()
+    print("still here")
+    out, err = capfd.readouterr()
+    assert "argv[0]" not in out and "argv[0]" not in err
+    assert out == "still here\n"
+
+
 def test_gymnasium_check_env():
     e = envs.PourEnv(image_size=16, max_episode_steps=5)
     check_env(e, skip_render_check=False)
