@@ -31,7 +31,10 @@ reset(seed) draws, from the env's generator: the robot base offset (x, y each un
 +-``BASE_OFFSET_RANGE``), the target cup's centre (x in ``TARGET_X_RANGE``, y in ``TARGET_Y_RANGE``,
 world frame) and the start pose (``HOME_JOINTS`` plus uniform +-``START_JOINT_JITTER`` rad per
 joint). The world is rebuilt from scratch (``resetSimulation``) so that a seed alone fixes the
-first frame and, with the same actions, the whole trajectory.
+first frame and, with the same actions, the whole trajectory. ``reset(seed, options={"layout_seed":
+s})`` draws the base offset and the target cup from a generator seeded with ``s`` instead, exactly
+as ``reset(seed=s)`` would, and the start pose from the env's generator: the scene of the episode
+recorded with seed ``s``, from a different start pose.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ import gymnasium
 import numpy as np
 import pybullet
 from gymnasium import spaces
+from gymnasium.utils.seeding import np_random
 from pybullet_utils.bullet_client import BulletClient
 
 from envs.bullet import connect
@@ -273,10 +277,12 @@ class PourEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        rng = self.np_random
-        base = np.array([*rng.uniform(-BASE_OFFSET_RANGE, BASE_OFFSET_RANGE, size=2), 0.0])
-        target = np.array([rng.uniform(*TARGET_X_RANGE), rng.uniform(*TARGET_Y_RANGE)])
-        joints = HOME_JOINTS + rng.uniform(-START_JOINT_JITTER, START_JOINT_JITTER, size=6)
+        layout_seed = (options or {}).get("layout_seed")
+        # With a layout seed, base and target are the draws that reset(seed=layout_seed) makes.
+        layout = self.np_random if layout_seed is None else np_random(int(layout_seed))[0]
+        base = np.array([*layout.uniform(-BASE_OFFSET_RANGE, BASE_OFFSET_RANGE, size=2), 0.0])
+        target = np.array([layout.uniform(*TARGET_X_RANGE), layout.uniform(*TARGET_Y_RANGE)])
+        joints = HOME_JOINTS + self.np_random.uniform(-START_JOINT_JITTER, START_JOINT_JITTER, 6)
         self._build(base, joints, target)
         self._drive(np.zeros(6), int(round(SETTLE_SECONDS * self.physics_hz)))
         self.step_count = 0

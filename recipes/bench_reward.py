@@ -4,7 +4,7 @@ Before a long DDPG run, check the reward it will learn from. In the expert video
 (``env.layout=expert`` of ``ddpg_pour.yaml``), this rolls out and scores with
 ``ExpertAlignmentReward`` (normalised, scale 1, the recipe's rule):
 
-- ``expert``: the scripted expert with other timing jitter (a different seed) than the video's,
+- ``expert``: the scripted expert with other timing jitter and start pose than the video's,
 - ``miss`` / ``early`` / ``topple`` / ``shallow``: the scripted failures (``envs.FAILURE_KINDS``),
 - ``still``: zero joint velocities (the arm holds its start pose),
 - ``random``: uniform random actions.
@@ -45,12 +45,13 @@ GROUPS = ("expert", *envs.FAILURE_KINDS, "still", "random")
 
 def rollout(group: str, layout_seed: int, policy_seed: int, camera: str, image_size: int,
             steps: int) -> tuple[np.ndarray, float]:
-    """One episode in the layout of ``layout_seed``: its frames ``[steps + 1, H, W, 3]`` and the
-    fraction of beads in the target at the end."""
+    """One episode in the scene of ``layout_seed`` from the start pose of ``policy_seed`` (as the
+    recipe's ``env.layout=expert``): its frames ``[steps + 1, H, W, 3]`` and the fraction of
+    beads in the target at the end."""
     env = envs.PourEnv(image_size=image_size, policy_camera=camera, max_episode_steps=steps,
                        terminate_on_failure=False)
     try:
-        obs, info = env.reset(seed=layout_seed)
+        obs, info = env.reset(seed=policy_seed, options={"layout_seed": layout_seed})
         if group in ("expert", *envs.FAILURE_KINDS):
             policy = envs.ScriptedExpert(env, failure=None if group == "expert" else group,
                                          seed=policy_seed)

@@ -144,8 +144,8 @@ def test_two_env_workers():
     assert "pixels" not in rollout.keys(True, True)
     assert (rollout["next", "step_count"][:, -1] == 4).all()
     assert rollout["next", "truncated"][:, -1].all()
-    # same layout seed, same start: both workers begin in the same state
-    assert torch.equal(rollout["joint_pos"][0, 0], rollout["joint_pos"][1, 0])
+    # same layout, each worker's own start pose
+    assert not torch.equal(rollout["joint_pos"][0, 0], rollout["joint_pos"][1, 0])
     assert (rollout["next", "render_s"] > 0).all() and (rollout["next", "reward"] < 0).all()
 
 

@@ -47,6 +47,28 @@ def test_connect_prints_nothing_and_leaves_stdout_working(capfd):
     assert out == "still here\n"
 
 
+def test_layout_seed_option_keeps_the_scene_and_varies_the_start_pose():
+    env = envs.PourEnv(image_size=16, num_beads=2)
+    try:
+        obs, _ = env.reset(seed=5)
+        scene = env.robot_base.copy(), env.target_xy.copy()
+        start = obs["joint_pos"]
+        starts = []
+        for seed in (1, 2):
+            obs, _ = env.reset(seed=seed, options={"layout_seed": 5})
+            np.testing.assert_array_equal(env.robot_base, scene[0])
+            np.testing.assert_array_equal(env.target_xy, scene[1])
+            starts.append(obs["joint_pos"])
+        env.reset(seed=1)
+        assert not np.array_equal(env.target_xy, scene[1])
+    finally:
+        env.close()
+    assert not np.allclose(starts[0], starts[1])
+    assert not np.allclose(starts[0], start)
+    jitter = envs.pour_env.START_JOINT_JITTER + 0.02  # + what the settle steps move the joints
+    assert np.abs(np.array(starts) - envs.pour_env.HOME_JOINTS).max() <= jitter
+
+
 def test_gymnasium_check_env():
     e = envs.PourEnv(image_size=16, max_episode_steps=5)
     check_env(e, skip_render_check=False)

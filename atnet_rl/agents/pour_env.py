@@ -18,9 +18,10 @@ plus the joint angles and velocities. The embedding transform sits outside the
 :class:`~torchrl.envs.ParallelEnv`, so one network embeds the frames of every worker in one batch
 (REFERENCE 7); the workers only simulate and render.
 
-Layouts: ``layout_seed=s`` makes every reset use seed ``s`` (robot base offset, target cup, start
-pose), i.e. every episode starts in the scene of the expert video recorded with seed ``s``;
-``None`` lets the env draw a new layout per episode from its seeded generator.
+Layouts: ``layout_seed=s`` builds every episode in the scene of the expert video recorded with seed
+``s`` (its robot base offset and target cup), from a start pose that differs per episode (the
+env's seeded generator, +-``envs.pour_env.START_JOINT_JITTER`` rad per joint), so that evaluation
+episodes are not copies of one another; ``None`` draws a new layout per episode.
 
 Examples:
     >>> env = make_base_env(image_size=32, max_episode_steps=5, layout_seed=3)  # doctest: +SKIP
@@ -62,7 +63,7 @@ NOT_FOR_BUFFER = ("render_s", "step_s", "beads_in_target", *STATE_KEYS)
 
 
 class TimedPourEnv(gymnasium.Wrapper):
-    """Fixes the layout seed, and reports each step's render and total wall time in ``info``.
+    """Fixes the scene layout, and reports each step's render and total wall time in ``info``.
 
     Rendering is timed by wrapping the env's ``render_camera`` method on the instance (the
     env's observation calls it through ``self``), so ``info["render_s"]`` is the camera time of
@@ -71,8 +72,9 @@ class TimedPourEnv(gymnasium.Wrapper):
 
     Args:
         env (gymnasium.Env): an ``envs.PourEnv`` (possibly wrapped).
-        layout_seed (int, optional): the seed of every reset; ``None``: the caller's seed at
-            the first reset, then the env's generator.
+        layout_seed (int, optional): every reset builds the scene (robot base offset, target
+            cup) of ``reset(seed=layout_seed)``, from a start pose of the env's own generator
+            (``PourEnv``'s ``layout_seed`` option); ``None``: a new layout per reset.
     """
 
     def __init__(self, env: gymnasium.Env, layout_seed: int | None = None) -> None:
@@ -101,7 +103,8 @@ class TimedPourEnv(gymnasium.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         start, self._render_s = time.perf_counter(), 0.0
-        seed = self.layout_seed if self.layout_seed is not None else seed
+        if self.layout_seed is not None:
+            options = {**(options or {}), "layout_seed": self.layout_seed}
         obs, info = self.env.reset(seed=seed, options=options)
         return obs, self._info(info, start)
 

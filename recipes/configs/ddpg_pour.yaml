@@ -19,7 +19,8 @@ env:
   policy_camera: third_person_0  # a SEEN third-person camera (envs.SEEN_CAMERAS) the agent sees
   num_beads: 30             # beads in the source cup
   max_episode_steps: 80     # steps per episode (StepCounter truncates); the scripted pour is done by ~70
-  layout: expert            # expert: every episode starts in the expert video's scene layout;
+  layout: expert            # expert: every episode in the expert video's scene (robot base, target cup),
+                            # from a start pose jittered per episode (so eval episodes differ);
                             # random: a new random layout per episode (harder, paper's dataset)
   terminate_on_failure: false  # true: end an episode when the target topples or the cup leaves the
                             # workspace; off because the all-negative reward would pay for ending early
