@@ -31,12 +31,18 @@ import torch
 
 from atnet_rl import viz
 from atnet_rl.data import MultiViewVideos, frames_to_tensor
-from atnet_rl.metrics import alignment_error, classification_error, kendall_tau
+from atnet_rl.metrics import (
+    alignment_error,
+    alignment_error_by_phase,
+    classification_error,
+    kendall_tau,
+)
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 
 DEFAULT_EXCLUDED_ATTRIBUTES = ("fullness",)
 TABLE_FILE = "table"
+PHASE_FIGURE = "alignment_by_phase.png"
 
 
 @torch.no_grad()
@@ -272,7 +278,9 @@ def evaluate_checkpoint(
 
     Returns:
         ``{"network", "architecture", "checkpoint", "iterations", "parameters",
-        "alignment_error_seen", "alignment_error_unseen", "classification_error",
+        "alignment_error_seen", "alignment_error_by_phase_seen" (ten phases of the task, see
+        :func:`~atnet_rl.metrics.alignment_error_by_phase`), "alignment_error_unseen",
+        "classification_error",
         "classification_error_per_attribute", "kendall_tau_seen", "figures"}``; errors are
         fractions (0.043 is 4.3%); absent values are None.
 
@@ -299,6 +307,7 @@ def evaluate_checkpoint(
         "iterations": state.get("step"),
         "parameters": net.num_trainable_parameters(),
         "alignment_error_seen": alignment_error(seen_embeddings),
+        "alignment_error_by_phase_seen": alignment_error_by_phase(seen_embeddings).tolist(),
         "alignment_error_unseen": None,
         "classification_error": None,
         "classification_error_per_attribute": None,
@@ -426,7 +435,8 @@ def evaluate_checkpoints(
     Args:
         checkpoints: checkpoint files.
         data_root: the dataset root.
-        out_dir: gets ``table.md``, ``table.json`` and the figures.
+        out_dir: gets ``table.md``, ``table.json``, the figures of each checkpoint and
+            ``alignment_by_phase.png`` (every network's alignment error per phase of the task).
         names: table names, one per checkpoint (default: the run names stored in them; a
             repeated name gets ``_2``, ``_3``, ... appended).
         **kwargs: passed to :func:`evaluate_checkpoint` (splits, attributes, device, ...).
@@ -454,6 +464,10 @@ def evaluate_checkpoints(
         for i, c in enumerate(checkpoints)
     ]
     write_tables(rows, out_dir)
+    viz.alignment_by_phase_figure(
+        {row["network"]: row["alignment_error_by_phase_seen"] for row in rows},
+        Path(out_dir) / PHASE_FIGURE, title="where in the task time alignment fails (seen cameras)",
+    )
     return rows
 
 

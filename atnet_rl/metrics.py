@@ -216,6 +216,44 @@ def alignment_error(sequences: Sequence[Sequence[Tensor]]) -> float:
     return torch.cat(alignment_errors(sequences)).mean().item()
 
 
+def alignment_error_by_phase(sequences: Sequence[Sequence[Tensor]], bins: int = 10) -> Tensor:
+    """The temporal alignment error split over the phases of the task: where it loses time.
+
+    Frame ``t`` of a sequence of length ``T`` (views trimmed to the shortest) belongs to phase
+    ``floor(bins * t / T)``; phase ``b`` holds the mean of ``|t - nn(t)| / T`` over its frames,
+    every sequence and every view pair ``i < j`` (``nn`` as in :func:`alignment_error`). With
+    sequences of one length and ``bins`` dividing it, the mean of the phases is the alignment
+    error. A phase no frame falls into (``T < bins``) is NaN.
+
+    Args:
+        sequences: as for :func:`alignment_error`.
+        bins: number of equal phases.
+
+    Returns:
+        float64 [bins], fractions of the sequence length.
+
+    Examples:
+        >>> line = torch.arange(10.0)[:, None]
+        >>> stuck = torch.tensor([0.0, 1, 2, 3, 4, 0, 0, 0, 0, 0])[:, None]
+        >>> alignment_error_by_phase([[line, stuck]], bins=2).tolist()
+        [0.0, 0.3]
+    """
+    if bins < 1:
+        raise ValueError(f"bins must be >= 1, got {bins}")
+    sums = torch.zeros(bins, dtype=torch.float64)
+    counts = torch.zeros(bins, dtype=torch.float64)
+    for views in _checked_sequences(sequences):
+        num_views, length, _ = views.shape
+        frames = torch.arange(length, device=views.device)
+        phase = (frames * bins // length).cpu()
+        for i in range(num_views):
+            for j in range(i + 1, num_views):
+                offset = (frames - _nearest_index(views[i], views[j])).abs().double().cpu()
+                sums += torch.bincount(phase, weights=offset / length, minlength=bins)
+                counts += torch.bincount(phase, minlength=bins).double()
+    return sums / counts
+
+
 def _sequence_index(sequence_ids: object, n: int) -> Tensor:
     if isinstance(sequence_ids, Tensor):
         if sequence_ids.ndim != 1 or sequence_ids.shape[0] != n:

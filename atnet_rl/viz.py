@@ -295,3 +295,40 @@ def validation_curve_figure(
     if title:
         ax.set_title(title)
     return _save(fig, path)
+
+
+def alignment_by_phase_figure(
+    phases: Mapping[str, Sequence[float]], path: str | os.PathLike, title: str | None = None
+) -> Path:
+    """Alignment error per phase of the task (:func:`atnet_rl.metrics.alignment_error_by_phase`),
+    one line per network.
+
+    Args:
+        phases: network name -> its per-phase errors (fractions of the sequence length).
+        path: the PNG to write.
+        title: figure title.
+
+    Examples:
+        >>> import tempfile, os
+        >>> p = alignment_by_phase_figure({"AT-Net": [0.0, 0.3]},
+        ...                               os.path.join(tempfile.mkdtemp(), "phase.png"))
+        >>> p.name
+        'phase.png'
+    """
+    if not phases:
+        raise ValueError("phases is empty: pass at least one network name -> per-phase errors")
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    for i, (name, values) in enumerate(phases.items()):
+        bins = len(values)
+        centres = (np.arange(bins) + 0.5) / bins * 100
+        ax.plot(centres, np.asarray(values, dtype=float) * 100, color=f"C{i}", marker="o",
+                label=name)
+    ax.set_xlabel("phase of the task (% of the sequence)")
+    ax.set_ylabel("alignment error in that phase (% of the sequence)")
+    ax.set_xlim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)

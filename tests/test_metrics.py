@@ -1,13 +1,20 @@
 import math
 from fractions import Fraction
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from atnet_rl import metrics
-from atnet_rl.metrics import alignment_error, alignment_errors, classification_error, kendall_tau
+from atnet_rl.metrics import (
+    alignment_error,
+    alignment_error_by_phase,
+    alignment_errors,
+    classification_error,
+    kendall_tau,
+)
 
 FAST = settings(max_examples=25, deadline=None)
 
@@ -110,6 +117,29 @@ def test_nearest_index_is_exact_far_from_the_origin(seed):
     assert metrics._nearest_index(queries, candidates).tolist() == expected
     product = torch.addmm((candidates**2).sum(1), queries, candidates.T, alpha=-2).argmin(1)
     assert product.tolist() != expected  # the case does need the exact pass
+
+
+def test_alignment_error_by_phase_on_constructed_cases():
+    line = torch.arange(10.0)[:, None]
+    stuck = torch.tensor([0.0, 1, 2, 3, 4, 0, 0, 0, 0, 0])[:, None]
+    # frames 5-9 of `line` match frame 4 of `stuck`: offsets 1..5, mean 3, over T = 10
+    assert alignment_error_by_phase([[line, stuck]], bins=2).tolist() == [0.0, 0.3]
+    assert alignment_error_by_phase([[line, line]], bins=5).tolist() == [0.0] * 5
+    # a reversed view: |2t - 9| / 10 per frame, bins of 2 frames
+    assert alignment_error_by_phase([[line, line.flip(0)]], bins=5).tolist() == pytest.approx(
+        [0.8, 0.4, 0.1, 0.4, 0.8])
+    assert np.isnan(alignment_error_by_phase([[line[:3], line[:3]]], bins=5)).sum() == 2
+    with pytest.raises(ValueError, match="bins"):
+        alignment_error_by_phase([[line, line]], bins=0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([1, 2, 4, 5, 10, 20]))
+def test_alignment_error_by_phase_averages_to_the_alignment_error(seed, bins):
+    g = torch.Generator().manual_seed(seed)
+    sequences = [[torch.randn(20, 3, generator=g) for _ in range(3)] for _ in range(2)]
+    phases = alignment_error_by_phase(sequences, bins=bins)
+    assert phases.mean().item() == pytest.approx(alignment_error(sequences))
 
 
 def test_alignment_errors_per_sequence_and_pair_order():

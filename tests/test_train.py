@@ -224,8 +224,9 @@ def test_evaluation_writes_tables_and_figures(dataset, trained, tmp_path):
     table = (out / "table.md").read_text()
     assert f"| atnet | {result.best_step} |" in table
     assert f"{100 * row['alignment_error_seen']:.2f}%" in table
-    for name in ("atnet_attention.png", "atnet_alignment.png"):
+    for name in ("atnet_attention.png", "atnet_alignment.png", "alignment_by_phase.png"):
         assert (out / name).stat().st_size > 0
+    assert len(row["alignment_error_by_phase_seen"]) == 10
 
 
 def test_evaluation_of_unlabelled_data_refuses_classification(tmp_path):
