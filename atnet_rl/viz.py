@@ -56,6 +56,18 @@ def _as_images(images: np.ndarray | torch.Tensor, name: str) -> np.ndarray:
     return array
 
 
+def _finish_line_plot(fig: Figure, ax, xlabel: str, ylabel: str, title: str | None,
+                      path: str | os.PathLike) -> Path:
+    """Axis labels, grid, legend and title of a line plot, then :func:`_save`."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
 def moving_average(values: Sequence[float], window: int) -> np.ndarray:
     """Trailing mean over the last ``window`` values (fewer at the start: no padding).
 
@@ -244,13 +256,7 @@ def reward_curve_figure(
         ax.plot(episodes, values, color=colour, alpha=0.25, linewidth=0.8)
         ax.plot(episodes, moving_average(values, window), color=colour, linewidth=2.0,
                 label=f"{name} (moving average, {window})")
-    ax.set_xlabel("episode")
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    return _save(fig, path)
+    return _finish_line_plot(fig, ax, "episode", ylabel, title, path)
 
 
 def validation_curve_figure(
@@ -288,13 +294,7 @@ def validation_curve_figure(
     if target is not None:
         ax.axhline(target, color="grey", linestyle="--", linewidth=1.0,
                    label=f"reference {target:.4f}")
-    ax.set_xlabel("training iteration")
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    return _save(fig, path)
+    return _finish_line_plot(fig, ax, "training iteration", ylabel, title, path)
 
 
 def alignment_by_phase_figure(
@@ -324,11 +324,6 @@ def alignment_by_phase_figure(
         centres = (np.arange(bins) + 0.5) / bins * 100
         ax.plot(centres, np.asarray(values, dtype=float) * 100, color=f"C{i}", marker="o",
                 label=name)
-    ax.set_xlabel("phase of the task (% of the sequence)")
-    ax.set_ylabel("alignment error in that phase (% of the sequence)")
     ax.set_xlim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    return _save(fig, path)
+    return _finish_line_plot(fig, ax, "phase of the task (% of the sequence)",
+                             "alignment error in that phase (% of the sequence)", title, path)
