@@ -21,7 +21,7 @@ Examples:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -163,6 +163,15 @@ def _settle_exactly(queries: Tensor, candidates: Tensor, rows: Tensor, cols: Ten
     return chosen
 
 
+def _pair_offsets(views: Tensor) -> Iterator[Tensor]:
+    """``|t - nn(t)|`` for every frame, per view pair ``i < j`` of one ``[V, T, D]`` sequence."""
+    num_views, length, _ = views.shape
+    frames = torch.arange(length, device=views.device)
+    for i in range(num_views):
+        for j in range(i + 1, num_views):
+            yield (frames - _nearest_index(views[i], views[j])).abs()
+
+
 def alignment_errors(sequences: Sequence[Sequence[Tensor]]) -> list[Tensor]:
     """Per-sequence, per-view-pair temporal alignment errors (see :func:`alignment_error`).
 
@@ -180,13 +189,8 @@ def alignment_errors(sequences: Sequence[Sequence[Tensor]]) -> list[Tensor]:
     """
     result = []
     for views in _checked_sequences(sequences):
-        num_views, length, _ = views.shape
-        frames = torch.arange(length, device=views.device)
-        errors = []
-        for i in range(num_views):
-            for j in range(i + 1, num_views):
-                offset = (frames - _nearest_index(views[i], views[j])).abs().sum().item()
-                errors.append(offset / (length * length))
+        length = views.shape[1]
+        errors = [offset.sum().item() / (length * length) for offset in _pair_offsets(views)]
         result.append(torch.tensor(errors, dtype=torch.float64))
     return result
 
@@ -243,14 +247,11 @@ def alignment_error_by_phase(sequences: Sequence[Sequence[Tensor]], bins: int = 
     sums = torch.zeros(bins, dtype=torch.float64)
     counts = torch.zeros(bins, dtype=torch.float64)
     for views in _checked_sequences(sequences):
-        num_views, length, _ = views.shape
-        frames = torch.arange(length, device=views.device)
-        phase = (frames * bins // length).cpu()
-        for i in range(num_views):
-            for j in range(i + 1, num_views):
-                offset = (frames - _nearest_index(views[i], views[j])).abs().double().cpu()
-                sums += torch.bincount(phase, weights=offset / length, minlength=bins)
-                counts += torch.bincount(phase, minlength=bins).double()
+        length = views.shape[1]
+        phase = torch.arange(length) * bins // length
+        for offset in _pair_offsets(views):
+            sums += torch.bincount(phase, weights=offset.double().cpu() / length, minlength=bins)
+            counts += torch.bincount(phase, minlength=bins).double()
     return sums / counts
 
 

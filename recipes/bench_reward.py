@@ -27,17 +27,14 @@ import argparse
 import json
 from pathlib import Path
 
-import matplotlib
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from tensordict import TensorDict
 from tqdm import tqdm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-import envs  # noqa: E402
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward  # noqa: E402
+import envs
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 
 SUCCESS = 0.7  # bead fraction of a successful pour (ddpg_pour.yaml eval.success_threshold)
 GROUPS = ("expert", *envs.FAILURE_KINDS, "still", "random")
@@ -129,31 +126,29 @@ def main(argv: list[str] | None = None) -> dict:
 
     expert_frames, expert_beads = rollout("expert", args.expert_seed, args.expert_seed,
                                           args.camera, image_size, args.steps)
-    runs = [(g, args.seed * 1000 + 100 + k) for g in GROUPS for k in range(args.episodes)]
-    episodes = [(g, *rollout(g, args.expert_seed, s, args.camera, image_size, args.steps))
+    seeds = args.seed * 1000 + 100 + np.arange(args.episodes)
+    runs = [(g, int(s)) for g in GROUPS for s in seeds]
+    episodes = [rollout(g, args.expert_seed, s, args.camera, image_size, args.steps)
                 for g, s in tqdm(runs, desc="rollouts", unit="episode")]
-    beads = np.array([b for _, _, b in episodes])
-    success = beads >= SUCCESS
+    beads = np.array([b for _, b in episodes]).reshape(len(GROUPS), args.episodes)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict] = {}
-    fig, axes = plt.subplots(1, len(embeddings), figsize=(6 * len(embeddings), 4), squeeze=False)
-    for ax, (path, embedding) in zip(axes[0], embeddings.items(), strict=True):
+    fig = Figure(figsize=(6 * len(embeddings), 4))
+    axes = fig.subplots(1, len(embeddings), squeeze=False)[0]
+    for ax, (path, embedding) in zip(axes, embeddings.items(), strict=True):
         reward = ExpertAlignmentReward.from_frames(expert_frames, embedding, normalize=True)
-        per_step = {g: [] for g in GROUPS}
-        for group, frames, _ in episodes:
-            per_step[group].append(episode_rewards(frames, embedding, reward))
-        returns = np.array([r.sum() for g in GROUPS for r in per_step[g]])
+        per_step = np.stack([episode_rewards(frames, embedding, reward) for frames, _ in episodes])
+        per_step = per_step.reshape(len(GROUPS), args.episodes, args.steps)
+        returns = per_step.sum(-1)
         groups = {
-            g: {"return_mean": float(np.mean([r.sum() for r in per_step[g]])),
-                "return_std": float(np.std([r.sum() for r in per_step[g]])),
-                "beads_mean": float(beads[[i for i, (h, _, _) in enumerate(episodes) if h == g]]
-                                    .mean())}
-            for g in GROUPS
+            g: {"return_mean": float(returns[k].mean()), "return_std": float(returns[k].std()),
+                "beads_mean": float(beads[k].mean())}
+            for k, g in enumerate(GROUPS)
         }
-        results[path] = {"auc": auc(returns, success), "spearman": spearman(returns, beads),
-                         "groups": groups}
+        results[path] = {"auc": auc(returns.ravel(), beads.ravel() >= SUCCESS),
+                         "spearman": spearman(returns.ravel(), beads.ravel()), "groups": groups}
         print(f"\n{path}  (expert video: seed {args.expert_seed}, {args.camera}, "
               f"{expert_beads:.0%} beads)")
         print(f"{'group':>8} {'return':>16} {'beads':>6}")
@@ -162,16 +157,15 @@ def main(argv: list[str] | None = None) -> dict:
                   f"{row['beads_mean']:6.0%}")
         print(f"AUC (success >= {SUCCESS:.0%} beads vs not): {results[path]['auc']:.3f}   "
               f"Spearman(return, beads): {results[path]['spearman']:.3f}")
-        for g in GROUPS:
-            ax.plot(np.arange(1, args.steps + 1), np.mean(per_step[g], axis=0), label=g)
+        for k, g in enumerate(GROUPS):
+            ax.plot(np.arange(1, args.steps + 1), per_step[k].mean(0), label=g)
         ax.set(title=Path(path).parent.name, xlabel="step", ylabel="reward (normalised)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "reward_check.png", dpi=100)
     meta = {"expert_seed": args.expert_seed, "camera": args.camera, "steps": args.steps,
             "episodes_per_group": args.episodes, "seed": args.seed, "success_threshold": SUCCESS,
-            "beads": {g: beads[[i for i, (h, _, _) in enumerate(episodes) if h == g]].tolist()
-                      for g in GROUPS}}
+            "beads": {g: beads[k].tolist() for k, g in enumerate(GROUPS)}}
     (out / "reward_check.json").write_text(json.dumps({**meta, "checkpoints": results}, indent=2))
     print(f"\nwrote {out / 'reward_check.json'} and {out / 'reward_check.png'}")
     return results

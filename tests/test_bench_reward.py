@@ -13,6 +13,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import bench_reward  # noqa: E402
 
 from atnet_rl.nets import ATNet  # noqa: E402
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward  # noqa: E402
 
 
 def test_auc_counts_ordered_pairs_and_half_ties():
@@ -33,6 +34,22 @@ def test_spearman_is_rank_based_with_average_ties():
     expected = np.corrcoef([0, 1, 2, 3], [0.5, 0.5, 2, 3])[0, 1]
     assert abs(bench_reward.spearman(x, y) - expected) < 1e-12
     assert np.isnan(bench_reward.spearman(x, np.ones(4)))
+
+
+def test_episode_rewards_score_each_step_against_the_same_expert_step():
+    torch.manual_seed(0)
+    embedding = ATNetEmbedding(ATNet(backbone="small", image_size=32))
+    frames = np.random.default_rng(0).integers(0, 256, (6, 32, 32, 3), dtype=np.uint8)
+    reward = ExpertAlignmentReward.from_frames(frames, embedding)
+    # the expert's own episode: every step t >= 1 matches expert frame t
+    assert np.abs(bench_reward.episode_rewards(frames, embedding, reward)).max() < 1e-4
+    # one step off: step t is scored against expert frame t, not t - 1
+    late = np.concatenate([frames[:1], frames[:-1]])
+    with torch.no_grad():
+        e = embedding.embed(torch.from_numpy(frames))
+    expected = -(e[:-1] - e[1:]).norm(dim=-1).numpy()
+    np.testing.assert_allclose(bench_reward.episode_rewards(late, embedding, reward), expected,
+                               rtol=1e-4, atol=1e-5)
 
 
 def test_end_to_end_writes_table_and_figure(tmp_path):

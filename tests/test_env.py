@@ -65,7 +65,8 @@ def test_layout_seed_option_keeps_the_scene_and_varies_the_start_pose():
         env.close()
     assert not np.allclose(starts[0], starts[1])
     assert not np.allclose(starts[0], start)
-    jitter = envs.pour_env.START_JOINT_JITTER + 0.02  # + what the settle steps move the joints
+    # measured over 30 seeds: the settle steps move the joints by < 1e-3 rad
+    jitter = envs.pour_env.START_JOINT_JITTER + 1e-3
     assert np.abs(np.array(starts) - envs.pour_env.HOME_JOINTS).max() <= jitter
 
 
