@@ -20,9 +20,7 @@ Examples:
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +29,7 @@ import torch
 
 from atnet_rl import viz
 from atnet_rl.data import MultiViewVideos, frames_to_tensor
+from atnet_rl.files import write_json, write_text
 from atnet_rl.metrics import (
     alignment_error,
     alignment_error_by_phase,
@@ -403,14 +402,6 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def write_tables(
     rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike, stem: str = TABLE_FILE,
     preamble: str = "",
@@ -418,8 +409,8 @@ def write_tables(
     """Write ``<stem>.md`` (:func:`markdown_table`, after ``preamble``) and ``<stem>.json``."""
     out = Path(out_dir)
     md, js = out / f"{stem}.md", out / f"{stem}.json"
-    _write_text(md, (preamble + "\n\n" if preamble else "") + markdown_table(rows) + "\n")
-    _write_text(js, json.dumps(list(rows), indent=2) + "\n")
+    write_text(md, (preamble + "\n\n" if preamble else "") + markdown_table(rows) + "\n")
+    write_json(js, list(rows))
     return md, js
 
 

@@ -28,10 +28,11 @@ import hashlib
 import math
 import netrc
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from atnet_rl.files import atomic_open
 
 METRICS_FILE = "metrics.csv"
 WANDB_HOST = "api.wandb.ai"
@@ -121,12 +122,10 @@ class RunLogger:
             self.rows = [r for r in reader if int(r["step"]) <= resume_step]
 
     def _rewrite(self) -> None:
-        fd, tmp = tempfile.mkstemp(dir=self.run_dir, prefix=f".{METRICS_FILE}.", suffix=".tmp")
-        with os.fdopen(fd, "w", newline="") as f:
+        with atomic_open(self.path, "w", newline="") as f:
             writer = csv.DictWriter(f, self.columns, restval="")
             writer.writeheader()
             writer.writerows(self.rows)
-        os.replace(tmp, self.path)
 
     def log(self, metrics: Mapping[str, float], step: int) -> None:
         """Record ``metrics`` at ``step`` (appended to the CSV; a new metric name rewrites it)."""

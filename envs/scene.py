@@ -29,6 +29,8 @@ import pybullet
 import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
 
+from atnet_rl.files import write_text
+
 TABLE_COLOR = (0.55, 0.45, 0.35, 1.0)
 SOURCE_CUP_COLOR = (0.92, 0.92, 0.92, 1.0)
 TARGET_CUP_COLOR = (0.45, 0.2, 0.75, 1.0)
@@ -139,10 +141,7 @@ def robot_urdf_path() -> str:
         os.makedirs(directory, exist_ok=True)
         path = os.path.join(directory, f"xarm6_cup_{digest}.urdf")
         if not os.path.exists(path):
-            fd, tmp = tempfile.mkstemp(dir=directory, suffix=".urdf")
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-            os.replace(tmp, path)
+            write_text(path, text)
         _URDF_PATH = path
     return _URDF_PATH
 

@@ -20,8 +20,9 @@ from typing import Any, ClassVar, Self
 import torch
 from torch import nn
 
+from atnet_rl.files import torch_save
 from atnet_rl.nets.backbones import Backbone, build_backbone
-from atnet_rl.nets.checkpoint import read_checkpoint, write_atomic
+from atnet_rl.nets.checkpoint import read_checkpoint
 
 
 def resolve_freeze(freeze_backbone: bool | None, pretrained: str | os.PathLike | None) -> bool:
@@ -169,13 +170,13 @@ class EmbeddingNet(nn.Module):
 
     def checkpoint(self) -> dict[str, Any]:
         """``{"architecture", "config", "state_dict"}``; add keys (optimizer, step) and write it
-        with :func:`~atnet_rl.nets.checkpoint.write_atomic`."""
+        with :func:`atnet_rl.files.torch_save`."""
         state = {key: value.detach().cpu() for key, value in self.state_dict().items()}
         return {"architecture": self.architecture, "config": self.config, "state_dict": state}
 
     def save(self, path: str | os.PathLike) -> None:
         """Write :meth:`checkpoint` to ``path`` atomically (temp file + rename)."""
-        write_atomic(self.checkpoint(), path)
+        torch_save(self.checkpoint(), path)
 
     @classmethod
     def from_checkpoint(cls, source: str | os.PathLike | Mapping[str, Any]) -> Self:

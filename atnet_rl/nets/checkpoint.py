@@ -1,4 +1,4 @@
-"""Checkpoint files: one atomic writer and one validating reader.
+"""Checkpoint files: the validating reader (writing: :func:`atnet_rl.files.torch_save`).
 
 A checkpoint is a plain dict written with :func:`torch.save`: ``{"architecture": str, "config":
 dict, "state_dict": dict[str, Tensor]}`` plus whatever the trainer adds (optimizer state, step).
@@ -8,7 +8,7 @@ It holds only tensors and JSON-able values, so :func:`torch.load` reads it with
 Examples:
     >>> import tempfile, os
     >>> path = os.path.join(tempfile.mkdtemp(), "net.pt")
-    >>> write_atomic({"architecture": "TCN", "config": {}, "state_dict": {}}, path)
+    >>> _ = torch_save({"architecture": "TCN", "config": {}, "state_dict": {}}, path)
     >>> read_checkpoint(path)["architecture"]
     'TCN'
 """
@@ -16,37 +16,19 @@ Examples:
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from atnet_rl.files import torch_save
+
 REQUIRED_KEYS = ("architecture", "config", "state_dict")
 
 
-def write_atomic(obj: Any, path: str | os.PathLike) -> None:
-    """Write ``obj`` with :func:`torch.save` to ``path`` through a temp file and a rename.
-
-    A reader never sees a half-written file: the data goes to a temp file in the same folder,
-    which :func:`os.replace` then moves over ``path`` in one step. Missing parent folders are made.
-
-    Args:
-        obj: anything :func:`torch.save` accepts (keep it to tensors and plain Python values so that
-            ``weights_only=True`` can read it back).
-        path: destination file.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(obj, handle)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+# The one atomic writer is atnet_rl.files.torch_save; this name stays while callers move over.
+write_atomic = torch_save
 
 
 def read_checkpoint(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:

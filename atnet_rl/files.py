@@ -1,0 +1,104 @@
+"""Atomic file writing: a reader never sees a half-written file.
+
+Every writer here puts the data into a temp file in the destination's folder and then moves it
+over the destination with :func:`os.replace`, which is one step on POSIX and Windows when both
+names are on the same file system (hence the temp file beside the destination, not in ``/tmp``).
+A writer that fails or is killed leaves the old file as it was; the temp file is removed on an
+exception. Missing parent folders are made. The temp file keeps the destination's extension
+(``.report.x1y2.tmp.png``), so writers that pick a format from the name (matplotlib, OpenCV)
+work on it.
+
+Examples:
+    >>> import os, tempfile
+    >>> folder = tempfile.mkdtemp()
+    >>> path = write_json(os.path.join(folder, "out", "eval.json"), {"success": 0.5})
+    >>> path.read_text()
+    '{\\n  "success": 0.5\\n}\\n'
+    >>> with atomic_open(os.path.join(folder, "log.csv"), newline="") as f:
+    ...     _ = f.write("step,loss\\n")
+    >>> sorted(os.listdir(folder))  # no temp file is left behind
+    ['log.csv', 'out']
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+
+__all__ = ["atomic_open", "atomic_path", "torch_save", "write_bytes", "write_json", "write_text"]
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temp file name beside ``path``; when the block ends without an error, the temp
+    file replaces ``path``. For writers that take a file name (``savefig``, ``cv2.VideoWriter``).
+
+    The temp file exists (empty) when the block starts. On an exception it is removed and
+    ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
+                                suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+@contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
+    """``open(path, mode, **kwargs)`` on a temp file that replaces ``path`` when the block ends.
+
+    ``mode`` is ``"w"`` or ``"wb"`` (appending to a file that is replaced makes no sense).
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_open writes a whole file: mode must be 'w' or 'wb', got {mode!r}")
+    with atomic_path(path) as tmp, open(tmp, mode, **kwargs) as handle:
+        yield handle
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns ``path`` as a :class:`Path`."""
+    with atomic_open(path, "w", encoding="utf-8") as handle:
+        handle.write(text)
+    return Path(path)
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns ``path`` as a :class:`Path`."""
+    with atomic_open(path, "wb") as handle:
+        handle.write(data)
+    return Path(path)
+
+
+def write_json(
+    path: str | os.PathLike,
+    obj: Any,
+    indent: int = 2,
+    default: Callable[[Any], Any] | None = None,
+) -> Path:
+    """Write ``json.dumps(obj, indent=indent, default=default)`` and a newline atomically."""
+    return write_text(path, json.dumps(obj, indent=indent, default=default) + "\n")
+
+
+def torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    """:func:`torch.save` ``obj`` to ``path`` atomically (checkpoints).
+
+    Keep ``obj`` to tensors and plain Python values so that ``torch.load(weights_only=True)``
+    reads it back.
+    """
+    with atomic_open(path, "wb") as handle:
+        torch.save(obj, handle)
+    return Path(path)
