@@ -356,3 +356,103 @@ def test_kendall_bad_multiview_input(sequences, match):
 def test_kendall_bad_input(sequences, kwargs, match):
     with pytest.raises(ValueError, match=match):
         kendall_tau(sequences, **kwargs)
+
+
+# ---------------------------------------------------------------- matmul precision
+
+PRECISIONS = ("highest", "high", "medium")
+
+
+@pytest.fixture
+def restore_matmul_precision():
+    """Puts torch's float32 matmul settings (legacy and per-backend) back after the test."""
+    legacy = torch.get_float32_matmul_precision()
+    backends = [torch.backends.cuda.matmul, getattr(torch.backends.mkldnn, "matmul", None)]
+    backends = [b for b in backends if hasattr(b, "fp32_precision")]
+    saved = [b.fp32_precision for b in backends]
+    yield
+    torch.set_float32_matmul_precision(legacy)
+    for backend, value in zip(backends, saved, strict=True):
+        backend.fp32_precision = value
+
+
+def drifting_views(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """A 400 x 128 random walk far from the origin and a copy with noise far below its steps.
+
+    Each frame's nearest frame of the copy is its own (steps ~0.1, noise ~0.01), but at
+    ``|x| ~ 110`` rounding the product's inputs to bfloat16 moves the distances by ~100.
+    """
+    g = torch.Generator().manual_seed(seed)
+    view = torch.randn(128, generator=g) * 10 + torch.cumsum(torch.randn(400, 128, generator=g)
+                                                             * 0.01, dim=0)
+    return view, view + torch.randn(400, 128, generator=g) * 1e-3
+
+
+def test_matmul_input_rounding_per_precision():
+    rounding = [metrics.matmul_input_rounding(torch.float32, p) for p in PRECISIONS]
+    assert rounding == [0.0, 2.0**-10, 2.0**-7]
+    # The per-backend names mean the same; float64 products are never rounded.
+    assert [metrics.matmul_input_rounding(torch.float32, p) for p in ("ieee", "tf32", "bf16")] \
+        == rounding
+    assert metrics.matmul_input_rounding(torch.float64, "medium") == 0.0
+    with pytest.raises(ValueError, match="unknown float32 matmul precision 'fast'"):
+        metrics.matmul_input_rounding(torch.float32, "fast")
+
+
+def test_bfloat16_inputs_exceed_the_full_precision_bound():
+    # What "medium" does on a CPU or GPU with bfloat16 units, computed by hand so that the test
+    # means the same on any machine: inputs rounded to bfloat16, products summed exactly.
+    query, candidate = drifting_views()
+    weights = torch.cat([candidate * -2, candidate.pow(2).sum(1, keepdim=True)], dim=1)
+    augmented = torch.cat([query, torch.ones(len(query), 1)], dim=1)
+    exact = weights.double() @ augmented.double().T
+    rounded = weights.bfloat16().double() @ augmented.bfloat16().double().T
+    scale = (query.norm(dim=1) + candidate.norm(dim=1).max()).double().pow(2)
+    full_precision = 8 * (128 + 3) * torch.finfo(torch.float32).eps / 2 * scale
+    error = (rounded - exact).abs()
+    assert bool((error > full_precision).any())  # the old bound does not cover "medium"
+    # The input rounding the bound function gives for "medium" does (|w.q| <= (|q| + |c|)^2).
+    unit = metrics.matmul_input_rounding(torch.float32, "medium")
+    assert bool((error <= 3 * unit * scale).all())
+    # And it changes neighbours: far more than the elementwise search would ever disagree on.
+    wrong = (rounded.argmin(0) != torch.arange(len(query))).sum().item()
+    assert wrong > 100
+    assert metrics._nearest_index(query, candidate).tolist() == list(range(len(query)))
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_metrics_are_exact_at_every_matmul_precision(precision, restore_matmul_precision):
+    query, noisy = drifting_views()
+    far = noisy.flip(0)
+    torch.set_float32_matmul_precision("highest")
+    reference = (alignment_error([[query, noisy], [query, far]]),
+                 kendall_tau([[query, noisy], [query, far]]), kendall_tau([query, far]))
+    assert reference[:2] == (alignment_error([[query.double(), noisy.double()],
+                                              [query.double(), far.double()]]), 0.0)
+    torch.set_float32_matmul_precision(precision)
+    product = query @ noisy.T
+    with torch.no_grad():
+        reduced = not torch.equal(product, (query.double() @ noisy.double().T).float())
+    # Where this machine does round the inputs (bfloat16 matrix units: "medium" on recent x86),
+    # the plain float32 product picks other neighbours: the case the search must survive.
+    if reduced and precision == "medium":
+        distances = noisy.pow(2).sum(1) - 2 * product
+        assert (distances.argmin(1) != torch.arange(400)).sum().item() > 100
+    assert alignment_error([[query, noisy]]) == 0.0
+    assert kendall_tau([[query, noisy]]) == 1.0
+    assert (alignment_error([[query, noisy], [query, far]]),
+            kendall_tau([[query, noisy], [query, far]]), kendall_tau([query, far])) \
+        == reference
+
+
+def test_per_backend_bfloat16_setting_is_honoured(restore_matmul_precision):
+    # The newer per-backend switch (and mixing it with the legacy one, which makes torch's
+    # global getter raise) must not slip past the check either.
+    backend = getattr(torch.backends.mkldnn, "matmul", None)
+    if not hasattr(backend, "fp32_precision"):
+        pytest.skip("this torch has no per-backend float32 matmul precision")
+    query, noisy = drifting_views(1)
+    backend.fp32_precision = "bf16"
+    assert metrics._matmul_precision(query.device) == "bf16"
+    assert alignment_error([[query, noisy]]) == 0.0
+    assert kendall_tau([[query, noisy]]) == 1.0
