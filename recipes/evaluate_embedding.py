@@ -16,10 +16,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import torch
-
+from atnet_rl.config import load_config, parse_cli
+from atnet_rl.distributed import resolve_device
 from atnet_rl.evaluation import evaluate_checkpoints, evaluation_options, markdown_table
-from atnet_rl.train import load_embedding_config, parse_cli
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
@@ -28,11 +27,9 @@ def main(argv: list[str]) -> list[dict]:
     variant, overrides, positional = parse_cli(argv)
     if variant is not None:
         raise SystemExit("config= does not apply here: the checkpoints hold their nets")
-    cfg = load_embedding_config(CONFIG_DIR, None, overrides, job="evaluate")
+    cfg = load_config(CONFIG_DIR / "evaluate.yaml", overrides)
     checkpoints = [*cfg.evaluate.checkpoints, *positional]
-    device = str(cfg.evaluate.device)
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = resolve_device(str(cfg.evaluate.device))
     rows = evaluate_checkpoints(
         checkpoints, cfg.data.root, cfg.evaluate.out, names=list(cfg.evaluate.names) or None,
         **evaluation_options(cfg, device),

@@ -19,7 +19,8 @@ import sys
 from pathlib import Path
 
 import envs
-from atnet_rl.train import TrainResult, load_embedding_config, parse_cli, train_embedding
+from atnet_rl.config import load_config, parse_cli
+from atnet_rl.train import TrainResult, train_embedding
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
@@ -28,7 +29,7 @@ def main(argv: list[str]) -> TrainResult:
     variant, overrides, positional = parse_cli(argv)
     if positional:
         raise SystemExit(f"unexpected arguments {positional}; use key=value or config=NAME")
-    cfg = load_embedding_config(CONFIG_DIR, variant, overrides)
+    cfg = load_config(CONFIG_DIR / "base.yaml", overrides, layers=[variant] if variant else [])
     if int(os.environ.get("WORLD_SIZE", "1")) == 1:  # under torchrun, record the data first
         envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
                                        image_size=int(cfg.embedding.image_size))

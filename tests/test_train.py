@@ -21,15 +21,10 @@ import torch.multiprocessing as mp
 
 from atnet_rl.config import ConfigError
 from atnet_rl.data import write_demo
-from atnet_rl.evaluation import evaluate_checkpoints
+from atnet_rl.evaluation import evaluate_checkpoints, iterations_to_reach
 from atnet_rl.nets import ATNet, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.train import (
-    compare_embeddings,
-    iterations_to_reach,
-    load_embedding_config,
-    train_embedding,
-)
+from atnet_rl.train import compare_embeddings, load_embedding_config, train_embedding
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO / "recipes" / "configs" / "embedding"
@@ -186,7 +181,7 @@ def test_bad_data_and_config_raise_before_training(tmp_path):
     recorder = Recorder()
     with pytest.raises(ValueError, match="train"):
         train_embedding(tiny_config(tmp_path / "empty", tmp_path / "runs"), callback=recorder)
-    with pytest.raises(ValueError, match="no train split"):
+    with pytest.raises(ValueError, match=r"no split .train. \(data.train_split\)"):
         train_embedding(tiny_config(tmp_path / "missing", tmp_path / "runs"), callback=recorder)
     assert not recorder.losses and not (tmp_path / "runs").exists()
     with pytest.raises(ConfigError, match="did you mean 'train.max_iterations'"):

@@ -9,6 +9,7 @@ Examples:
 from atnet_rl.data.augment import TCNAugmentation
 from atnet_rl.data.demo_format import demo_exists, read_labels, read_meta, view_file, write_demo
 from atnet_rl.data.sampler import TimeContrastiveSampler
+from atnet_rl.data.splits import open_split
 from atnet_rl.data.videos import (
     FrameCache,
     MultiViewVideos,
@@ -24,6 +25,7 @@ __all__ = [
     "TimeContrastiveSampler",
     "demo_exists",
     "frames_to_tensor",
+    "open_split",
     "read_labels",
     "read_meta",
     "read_video",

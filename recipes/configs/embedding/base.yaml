@@ -1,8 +1,9 @@
 # Training an embedding net on multi-view videos: AT-Net Att123 on the small backbone at 64 px.
 # Used by recipes/train_embedding.py, evaluate_embedding.py and compare_embeddings.py. Layers
-# (atnet_rl.train.load_embedding_config): this file, then `preset=NAME` (the `presets` block
-# below), then a variant file (`config=tcn` -> tcn.yaml, holding only what differs from here),
-# then `key=value` overrides from the command line. Every key can be overridden.
+# (atnet_rl.config.load_config): this file (or a job file that `extends` it: compare.yaml,
+# evaluate.yaml), then `preset=NAME` (the `presets` block below), then a variant file
+# (`config=tcn` -> tcn.yaml, holding only what differs from here), then `key=value` overrides
+# from the command line. Every key can be overridden.
 
 seed: 0                     # seeds the net's init, the batch sampler (seed + rank) and dropout
 

@@ -1,5 +1,6 @@
 # Job file of recipes/compare_embeddings.py, layered over base.yaml: every variant is trained with
 # base.yaml + its variant file + the command-line overrides (same seed, data, iteration budget).
+extends: base.yaml          # this file's keys layer over base.yaml (atnet_rl.config.load_config)
 compare:
   variants: [atnet, tcn]    # variant files to train, in order
   reference: tcn            # "iterations to reach the reference's best validation error"

@@ -2,20 +2,8 @@
 
 For a checkpoint and a dataset: temporal alignment error on the test split (cameras seen in
 training) and on ``test_unseen`` (new camera angles), classification error per attribute and
-their mean, Kendall's tau (all from :mod:`atnet_rl.metrics`, REFERENCE 4), the trainable parameter
-count and the training iteration the checkpoint comes from. :func:`write_tables` lays the rows out
-like the paper's Tables I-III (network, iterations, parameters, alignment error seen / unseen,
-classification error) in markdown and JSON; :func:`evaluate_checkpoints` also draws the attention
-maps (Fig. 4) and a nearest-neighbour alignment strip per checkpoint.
-
-Every frame of every view is embedded in eval mode (no dropout, batch-norm running statistics),
-without augmentation, in batches; nothing here trains.
-
-Examples:
-    >>> rows = evaluate_checkpoints(["runs/train_embedding/atnet/best.pt"], "runs/datasets/pour",
-    ...                             "runs/evaluate_embedding/default")  # doctest: +SKIP
-    >>> rows[0]["alignment_error_seen"]  # doctest: +SKIP
-    0.043
+their mean, Kendall's tau (all from :mod:`atnet_rl.metrics`; definitions in docs/design.md), the
+trainable parameter count and the training iteration the checkpoint comes from.
 """
 
 from __future__ import annotations
@@ -28,78 +16,21 @@ from typing import Any
 import torch
 
 from atnet_rl import viz
-from atnet_rl.data import MultiViewVideos, frames_to_tensor
-from atnet_rl.files import write_json, write_text
+from atnet_rl.data import MultiViewVideos, open_split
+from atnet_rl.evaluation.embed import embed_dataset
+from atnet_rl.evaluation.figures import alignment_strip, attention_figure, figure_rows, file_stem
+from atnet_rl.evaluation.tables import write_tables
 from atnet_rl.metrics import (
     alignment_error,
     alignment_error_by_phase,
     classification_error,
     kendall_tau,
 )
-from atnet_rl.nets import EmbeddingNet, load_embedding_net
+from atnet_rl.nets import load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 
 DEFAULT_EXCLUDED_ATTRIBUTES = ("fullness",)
-TABLE_FILE = "table"
 PHASE_FIGURE = "alignment_by_phase.png"
-
-
-@torch.no_grad()
-def embed_frames(
-    net: EmbeddingNet,
-    frames: torch.Tensor,
-    batch_size: int = 128,
-    device: str | torch.device = "cpu",
-) -> torch.Tensor:
-    """Embed uint8 frames [T, H, W, 3] in batches with ``net`` as it is -> float [T, D] on the CPU.
-
-    The caller puts ``net`` in eval mode (:func:`embed_dataset` does).
-    """
-    if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    out = [
-        net(frames_to_tensor(frames[i : i + batch_size]).to(device)).float().cpu()
-        for i in range(0, len(frames), batch_size)
-    ]
-    return torch.cat(out)
-
-
-def embed_dataset(
-    net: EmbeddingNet,
-    dataset: MultiViewVideos,
-    batch_size: int = 128,
-    device: str | torch.device = "cpu",
-    frame_stride: int = 1,
-    max_sequences: int = 0,
-) -> list[list[torch.Tensor]]:
-    """Embeddings of every view of every sequence: ``out[i][v]`` is [T_i / frame_stride, D].
-
-    Args:
-        net: the embedding net; evaluated in eval mode, its previous mode restored after.
-        dataset: the split to embed (its ``image_size`` must be the net's).
-        batch_size: images per forward pass.
-        device: where the net runs.
-        frame_stride: embed every ``frame_stride``-th frame only (faster validation; 1 = all).
-        max_sequences: embed only the first ``max_sequences`` sequences (0 = all).
-    """
-    if dataset.image_size != net.image_size:
-        raise ValueError(
-            f"the dataset gives {dataset.image_size} px frames, the net was built for "
-            f"{net.image_size} px; open the dataset with image_size={net.image_size}"
-        )
-    if frame_stride < 1:
-        raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
-    count = len(dataset) if max_sequences <= 0 else min(max_sequences, len(dataset))
-    was_training = net.training
-    net.eval()
-    try:
-        return [
-            [embed_frames(net, view[::frame_stride], batch_size, device) for view in
-             dataset.views(i)]
-            for i in range(count)
-        ]
-    finally:
-        net.train(was_training)
 
 
 def scored_attributes(
@@ -112,7 +43,7 @@ def scored_attributes(
     Args:
         dataset: the split; every sequence must have labels.csv holding the attributes.
         attributes: the attributes to score; None: every attribute of the first sequence's
-            labels except ``exclude`` (``fullness`` is not scored, REFERENCE 4).
+            labels except ``exclude`` (the TCN reference does not score ``fullness``).
         exclude: attributes left out when ``attributes`` is None.
 
     Raises:
@@ -175,70 +106,6 @@ def _checkpoint_name(checkpoint: Mapping[str, Any], path: Path) -> str:
     return str(name) if name else path.parent.name or path.stem
 
 
-def _camera_names(dataset: MultiViewVideos, index: int) -> list[str]:
-    cameras = dataset.meta(index).get("cameras")
-    views = dataset.num_views(index)
-    if isinstance(cameras, list) and len(cameras) == views:
-        return [str(c) for c in cameras]
-    return [f"view {v}" for v in range(views)]
-
-
-def nearest_frames(query: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
-    """Index of each query row's nearest key row (Euclidean; ties to the lowest index)."""
-    distances = torch.cdist(query.double(), keys.double())
-    return distances.argmin(dim=1)
-
-
-@torch.no_grad()
-def attention_figure(
-    net: EmbeddingNet,
-    frames: Sequence[tuple[str, torch.Tensor]],
-    path: str | os.PathLike,
-    title: str | None = None,
-) -> Path | None:
-    """Fig. 4 for ``net``: ``frames`` is a list of (row label, uint8 [H, W, 3]); None for TCN."""
-    images = torch.stack([f for _, f in frames])
-    was_training = net.training
-    net.eval()
-    try:
-        _, maps = net(frames_to_tensor(images), return_attention=True)
-    finally:
-        net.train(was_training)
-    if not maps:
-        return None
-    scale = "per_map" if net.config.get("normalization") == "softmax" else "fixed"
-    return viz.attention_overlay_figure(
-        images, maps, path, row_labels=[label for label, _ in frames], scale=scale, title=title
-    )
-
-
-def alignment_strip(
-    dataset: MultiViewVideos,
-    embeddings: list[list[torch.Tensor]],
-    path: str | os.PathLike,
-    index: int = 0,
-    num_frames: int = 8,
-    title: str | None = None,
-) -> Path:
-    """Evenly spaced frames of view 0 of sequence ``index``, and the view-1 frames they match."""
-    views = dataset.views(index)
-    first, second = embeddings[index][0], embeddings[index][1]
-    picks = torch.linspace(0, len(first) - 1, min(num_frames, len(first))).round().long()
-    matches = nearest_frames(first[picks], second)
-    cameras = _camera_names(dataset, index)
-    return viz.alignment_strip_figure(
-        views[0][picks], views[1][matches], path,
-        top_indices=picks.tolist(), bottom_indices=matches.tolist(),
-        top_label=cameras[0], bottom_label=f"{cameras[1]} (nearest)", title=title,
-    )
-
-
-def _open_split(root: str | os.PathLike, split: str, image_size: int, **kwargs: Any):
-    dataset = MultiViewVideos(root, split=split, image_size=image_size, **kwargs)
-    if len(dataset) == 0:
-        raise ValueError(f"split {split!r} of {root} holds no sequences")
-    return dataset
-
 
 def evaluate_checkpoint(
     checkpoint: str | os.PathLike,
@@ -291,9 +158,10 @@ def evaluate_checkpoint(
     state = read_checkpoint(path)
     net = load_embedding_net(path).to(device)
     kwargs = dict(dataset_kwargs or {})
-    seen = _open_split(data_root, seen_split, net.image_size, **kwargs)
+    seen = open_split(data_root, seen_split, net.image_size, "eval.seen_split", **kwargs)
     unseen = (
-        _open_split(data_root, unseen_split, net.image_size, **kwargs) if unseen_split else None
+        open_split(data_root, unseen_split, net.image_size, "eval.unseen_split", **kwargs)
+        if unseen_split else None
     )
     scored = scored_attributes(seen, attributes, exclude_attributes) if classification else []
     name = name or _checkpoint_name(state, path)
@@ -325,93 +193,19 @@ def evaluate_checkpoint(
         }
     if figures_dir is not None:
         figures = Path(figures_dir)
-        rows = _figure_rows(seen, unseen)
+        rows = figure_rows(seen, unseen)
         attention = attention_figure(
-            net, rows, figures / f"{_file_stem(name)}_attention.png", title=f"{name}: attention"
+            net, rows, figures / f"{file_stem(name)}_attention.png", title=f"{name}: attention"
         )
         if attention is not None:
             row["figures"]["attention"] = str(attention)
         strip = alignment_strip(
-            seen, seen_embeddings, figures / f"{_file_stem(name)}_alignment.png",
+            seen, seen_embeddings, figures / f"{file_stem(name)}_alignment.png",
             num_frames=figure_frames, title=f"{name}: {seen.names[0]} ({seen_split})",
         )
         row["figures"]["alignment"] = str(strip)
     return row
 
-
-def _figure_rows(
-    seen: MultiViewVideos, unseen: MultiViewVideos | None
-) -> list[tuple[str, torch.Tensor]]:
-    # Like Fig. 4: one mid-task frame of each view of a seen sequence, then one of an unseen camera.
-    rows = []
-    cameras = _camera_names(seen, 0)
-    views = seen.views(0)
-    for v, frames in enumerate(views):
-        rows.append((f"{cameras[v]} (seen)", frames[len(frames) // 2]))
-    if unseen is not None:
-        unseen_views = unseen.views(0)
-        camera = _camera_names(unseen, 0)[-1]
-        frames = unseen_views[-1]
-        rows.append((f"{camera} (unseen)", frames[len(frames) // 2]))
-    return rows
-
-
-def _file_stem(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-
-
-def _percent(value: float | None) -> str:
-    return "n/a" if value is None else f"{100 * value:.2f}%"
-
-
-def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The rows as a markdown table in the paper's layout (Tables I-III in one).
-
-    Examples:
-        >>> table = markdown_table([{"network": "TCN", "iterations": 100, "parameters": 1000,
-        ...     "alignment_error_seen": 0.0786, "alignment_error_unseen": 0.0852,
-        ...     "classification_error": None, "kendall_tau_seen": 0.5}])
-        >>> table.splitlines()[2]
-        '| TCN | 100 | 1k | 7.86% | 8.52% | n/a | 0.500 |'
-    """
-    header = (
-        "| Network | Training iterations | Parameters (trainable) | Alignment error (seen) | "
-        "Alignment error (unseen) | Classification error | Kendall's tau (seen) |"
-    )
-    lines = [header, "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        iterations = "n/a" if r.get("iterations") is None else str(r["iterations"])
-        params = f"{round(r['parameters'] / 1000)}k"
-        tau = "n/a" if r.get("kendall_tau_seen") is None else f"{r['kendall_tau_seen']:.3f}"
-        lines.append(
-            f"| {r['network']} | {iterations} | {params} | "
-            f"{_percent(r.get('alignment_error_seen'))} | "
-            f"{_percent(r.get('alignment_error_unseen'))} | "
-            f"{_percent(r.get('classification_error'))} | {tau} |"
-        )
-    per_attribute = [r for r in rows if r.get("classification_error_per_attribute")]
-    if per_attribute:
-        attrs = list(per_attribute[0]["classification_error_per_attribute"])
-        lines += ["", "Classification error per attribute:", "",
-                  "| Network | " + " | ".join(attrs) + " | mean |",
-                  "|---|" + "---|" * (len(attrs) + 1)]
-        for r in per_attribute:
-            errs = r["classification_error_per_attribute"]
-            cells = " | ".join(_percent(errs.get(a)) for a in attrs)
-            lines.append(f"| {r['network']} | {cells} | {_percent(r['classification_error'])} |")
-    return "\n".join(lines)
-
-
-def write_tables(
-    rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike, stem: str = TABLE_FILE,
-    preamble: str = "",
-) -> tuple[Path, Path]:
-    """Write ``<stem>.md`` (:func:`markdown_table`, after ``preamble``) and ``<stem>.json``."""
-    out = Path(out_dir)
-    md, js = out / f"{stem}.md", out / f"{stem}.json"
-    write_text(md, (preamble + "\n\n" if preamble else "") + markdown_table(rows) + "\n")
-    write_json(js, list(rows))
-    return md, js
 
 
 def evaluate_checkpoints(
