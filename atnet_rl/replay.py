@@ -1,7 +1,7 @@
 """Prioritised combined experience replay for TorchRL replay buffers.
 
 Proportional prioritised replay (Schaul et al. 2015) plus Combined Experience Replay (Zhang &
-Sutton 2017): every sampled batch holds the newest transition of each environment. The sampler
+Sutton 2017): every new transition is in a training batch right after it arrives. The sampler
 is a :class:`~torchrl.data.replay_buffers.PrioritizedSampler` subclass, so its sum/min segment
 trees, priority updates and state (``state_dict`` / ``dumps``) are TorchRL's own.
 """
@@ -36,44 +36,32 @@ def _check_non_negative(name: str, value: float) -> None:
 
 
 class PrioritizedCombinedSampler(PrioritizedSampler):
-    r"""Proportional prioritised sampler that puts the newest transition of each env in every batch.
+    r"""Proportional prioritised sampler that puts every new transition in a batch right away.
 
     Proportional part (Schaul et al. 2015): item ``i`` is drawn with probability
     :math:`P(i) = p_i^\alpha / \sum_j p_j^\alpha` with :math:`p_i = |\delta_i| + \epsilon`, where
-    :math:`\delta_i` is the value stored under ``priority_key`` (``"td_error"``). Its importance
-    weight is :math:`w_i = (N P(i))^{-\beta} / \max_j (N P(j))^{-\beta} = (p_i^\alpha /
-    \min_j p_j^\alpha)^{-\beta}`, the max taken over the whole buffer as TorchRL does, so every
-    weight lies in (0, 1]. Items written to the buffer enter with the largest priority seen so far
-    (1.0 before any update): TorchRL's writer calls :meth:`mark_update` on every write.
+    :math:`\delta_i` is the value stored under ``priority_key`` (``"td_error"``); its importance
+    weight is :math:`w_i = (p_i^\alpha / \min_j p_j^\alpha)^{-\beta}`, in (0, 1]. Written items
+    enter with the largest priority seen so far.
 
-    Combined part (Zhang & Sutton 2017): the buffer tells the sampler the storage indices of each
-    write through :meth:`extend` (and :meth:`add`), called by ``ReplayBuffer.extend`` right after
-    the writer stored the data. The sampler keeps the index of the newest transition of each of
-    the ``num_envs`` envs and puts them, in env order, in place of the **last** ``num_envs``
-    entries of every batch (the batch keeps the requested size). Which item of a write is the
-    newest of each env depends on how the collector's ``[num_envs, T]`` batch was flattened:
+    Combined part (Zhang & Sutton 2017, one update per env step: every transition is replayed
+    once, right after it arrives). A collector hands over many transitions and several updates
+    follow, so the sampler keeps the transitions of each write in a queue, in time order, and
+    every :meth:`sample` forces the next ``forced_per_batch`` of them into the **last** entries of
+    the batch (the batch keeps its size). Set ``forced_per_batch = ceil(frames_per_batch /
+    updates_per_batch)`` and every new transition is forced exactly once over the updates that
+    follow its write. Transitions still queued when the next write arrives (writes with no
+    samples in between) are forced before its own. Once the queue is empty, the newest
+    transition of each env fills the forced places (classic CER). Forced items get the weight a
+    proportional draw of them would get.
+    ``docs/replay.md`` gives the reasons for each choice.
 
-    - ``layout="env_major"`` (default): ``data.reshape(-1)`` of a TorchRL collector batch, whose
-      time dimension is the last one; the newest of env ``e`` is item ``e * T + T - 1``.
-    - ``layout="time_major"``: a ``[T, num_envs]`` batch flattened; the newest are the last
-      ``num_envs`` items.
-
-    A write must hold a multiple of ``num_envs`` items; otherwise :meth:`extend` raises
-    ``ValueError`` (the data is stored by then, the newest indices keep their old value). A
-    single :meth:`add` counts as one step of the envs in turn: the last ``num_envs`` added indices
-    are the newest ones. Before the first write no index is forced.
-
-    Weight of the forced samples: the weight they would have if they had been drawn
-    proportionally, :math:`(p_i^\alpha / \min_j p_j^\alpha)^{-\beta}`, the same formula as every
-    other entry of the batch. Reasons: a transition's weight then depends on its priority alone,
-    not on how it got into the batch; it never exceeds 1, so a new item (which carries the max
-    priority, hence the smallest weight) cannot dominate the gradient the way a weight of 1.0
-    would when priorities spread over orders of magnitude; and with ``alpha=0`` every weight is
-    1, which is exactly Zhang & Sutton's uniform CER.
-
-    Draws use ``torch.rand`` with the buffer's generator when it has one, else torch's global
-    generator, so ``torch.manual_seed`` makes sampling reproducible (TorchRL's own sampler falls
-    back to NumPy's global RNG). Priorities that are NaN or inf raise ``ValueError``.
+    ``ReplayBuffer.extend`` tells the sampler the indices it wrote (:meth:`extend`). Which item of
+    a write belongs to which env and time depends on how the collector's batch was flattened:
+    ``layout="env_major"`` (default) for ``data.reshape(-1)`` of a ``[num_envs, T]`` batch,
+    ``"time_major"`` for a ``[T, num_envs]`` one. A write must hold a multiple of ``num_envs``
+    items. Draws use the buffer's generator when it has one, else torch's global generator.
+    Priorities that are NaN or inf raise ``ValueError``.
 
     Args:
         max_capacity (int): the storage capacity (number of transitions).
@@ -81,24 +69,28 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         beta (float): importance-sampling exponent, >= 0 (0 turns the correction off).
         eps (float, optional): added to ``|td_error|``, > 0, so no item has zero priority.
             Defaults to ``1e-6``.
-        num_envs (int, optional): number of envs whose newest transition is forced into every
-            batch. Defaults to ``1``.
+        num_envs (int, optional): number of envs writing to the buffer. Defaults to ``1``.
         layout (str, optional): ``"env_major"`` or ``"time_major"``, the order of the flattened
             writes (see above). Defaults to ``"env_major"``.
         priority_key (str, optional): the key the priorities are read from; used in error
             messages. Defaults to ``"td_error"``.
+        forced_per_batch (int, optional): new transitions forced into each batch. Defaults to
+            ``num_envs``.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-        >>> sampler = PrioritizedCombinedSampler(100, alpha=0.6, beta=0.4, num_envs=2)
+        >>> sampler = PrioritizedCombinedSampler(100, alpha=0.6, beta=0.4, num_envs=2,
+        ...                                      forced_per_batch=4)
         >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler,
         ...                             priority_key="td_error", batch_size=8)
-        >>> # a collector batch of 2 envs x 5 steps, flattened env-major
-        >>> _ = rb.extend(TensorDict({"obs": torch.arange(10.0)}, [10]))
-        >>> rb.sample()["index"][-2:]
-        tensor([4, 9])
+        >>> # a collector batch of 2 envs x 3 steps, flattened env-major: env 0 is 0-2, env 1 3-5
+        >>> _ = rb.extend(TensorDict({"obs": torch.arange(6.0)}, [6]))
+        >>> rb.sample()["index"][-4:].tolist()  # t=0 and t=1 of both envs
+        [0, 3, 1, 4]
+        >>> rb.sample()["index"][-4:].tolist()  # t=2 of both, then the queue is empty: newest
+        [2, 5, 2, 5]
     """
 
     def __init__(
@@ -110,9 +102,12 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         num_envs: int = 1,
         layout: Layout = "env_major",
         priority_key: str = "td_error",
+        forced_per_batch: int | None = None,
     ) -> None:
         _check_int("max_capacity", max_capacity, 1)
         _check_int("num_envs", num_envs, 1)
+        forced_per_batch = num_envs if forced_per_batch is None else forced_per_batch
+        _check_int("forced_per_batch", forced_per_batch, 1)
         if num_envs > max_capacity:
             raise ValueError(
                 f"num_envs ({num_envs}) must not exceed max_capacity ({max_capacity}): the newest "
@@ -129,18 +124,33 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         self.num_envs = num_envs
         self.layout = layout
         self.priority_key = priority_key
+        self.forced_per_batch = forced_per_batch
         self._set_newest(torch.full((num_envs,), -1, dtype=torch.long))
+        self._queue = torch.empty(0, dtype=torch.long)
 
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(alpha={self._alpha}, beta={self._beta}, eps={self._eps}, "
-            f"num_envs={self.num_envs}, layout={self.layout!r})"
+            f"num_envs={self.num_envs}, layout={self.layout!r}, "
+            f"forced_per_batch={self.forced_per_batch})"
         )
 
     @property
     def newest_index(self) -> torch.Tensor:
         """Storage index of the newest transition of each env, ``[num_envs]``; -1: none yet."""
         return self._newest.clone()
+
+    @property
+    def queued_index(self) -> torch.Tensor:
+        """Storage indices of the new transitions not forced yet, in the order they will be."""
+        return self._queue.clone()
+
+    def _enqueue(self, index: torch.Tensor) -> None:
+        # a slot written again no longer holds the transition queued for it: drop that entry (the
+        # queue is in time order, not in storage order, so keeping the last max_capacity entries
+        # alone would keep an overwritten slot of an env_major write and force it twice)
+        kept = self._queue[~torch.isin(self._queue, index)]
+        self._queue = torch.cat([kept, index])[-self._max_capacity :]
 
     def add(self, index: int | torch.Tensor) -> None:
         super().add(index)
@@ -150,6 +160,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
                 f"{type(self).__name__} needs a 1-D storage; add() got index {index.tolist()}"
             )
         self._set_newest(torch.cat([self._newest[1:], index]))
+        self._enqueue(index)
 
     def extend(self, index: torch.Tensor | tuple) -> None:
         super().extend(index)
@@ -167,20 +178,20 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
                 f"extend the buffer with a flattened [num_envs, T] ({self.layout}) batch"
             )
         index = index.to("cpu", torch.long)
-        if self.layout == "env_major":
-            self._set_newest(index.view(self.num_envs, -1)[:, -1].clone())
-        else:
-            self._set_newest(index.view(-1, self.num_envs)[-1].clone())
+        # [T, num_envs]: time first, so the queue forces the envs' transitions in time order
+        steps = index.view(self.num_envs, -1).T if self.layout == "env_major" else index.view(
+            -1, self.num_envs
+        )
+        self._set_newest(steps[-1].clone())
+        self._enqueue(steps.reshape(-1))
 
     def _empty(self) -> None:
         super()._empty()
         self._set_newest(torch.full((self.num_envs,), -1, dtype=torch.long))
+        self._queue = torch.empty(0, dtype=torch.long)
 
     def _set_newest(self, newest: torch.Tensor) -> None:
         self._newest = newest
-        # what `sample` forces: the envs that have written at least once, kept ready per write
-        self._forced = newest[newest >= 0]
-        self._forced_max = int(self._forced.max()) if self._forced.numel() else -1
 
     def update_priority(
         self,
@@ -213,7 +224,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         super().update_priority(index, priority.abs(), storage=storage)
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
-        """Draws ``batch_size`` indices: proportional draws, then the newest index of each env.
+        """Draws ``batch_size`` indices: proportional draws, then the ``forced_per_batch`` forced.
 
         Args:
             storage (Storage): the buffer's 1-D storage.
@@ -229,15 +240,15 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         size = len(storage)
         if size == 0:
             raise RuntimeError("Cannot sample from an empty storage.")
-        forced = self._forced
-        if batch_size < forced.numel():
+        if batch_size < self.forced_per_batch:
             raise ValueError(
-                f"batch_size ({batch_size}) is smaller than the {forced.numel()} newest "
-                f"transitions (num_envs={self.num_envs}) that every batch must hold"
+                f"batch_size ({batch_size}) is smaller than the {self.forced_per_batch} new "
+                f"transitions (forced_per_batch) that every batch must hold"
             )
-        if self._forced_max >= size:
+        forced = self._next_forced()
+        if forced.numel() and int(forced.max()) >= size:
             raise RuntimeError(
-                f"newest indices {forced.tolist()} lie beyond the {size} stored items: the "
+                f"forced indices {forced.tolist()} lie beyond the {size} stored items: the "
                 "storage was changed without the sampler seeing the writes"
             )
         p_sum = self._sum_tree.query(0, size)
@@ -264,6 +275,18 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         weight = torch.pow(tree_value / p_min, -self._beta)
         return index, {"priority_weight": weight}
 
+    def _next_forced(self) -> torch.Tensor:
+        # the next queued new transitions; once the queue runs dry, the newest of each env
+        newest = self._newest[self._newest >= 0]
+        if not newest.numel():
+            return newest
+        count = self.forced_per_batch
+        forced, self._queue = self._queue[:count], self._queue[count:]
+        missing = count - forced.numel()
+        if missing:
+            forced = torch.cat([forced, newest.repeat(-(-missing // newest.numel()))[:missing]])
+        return forced
+
     def _tree_value(self, index: torch.Tensor) -> torch.Tensor:
         # the tree returns a 0-d tensor for a one-element index
         return torch.as_tensor(self._sum_tree[index]).reshape(-1)
@@ -271,6 +294,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
         state["_newest"] = self._newest.clone()
+        state["_queue"] = self._queue.clone()
         state["_num_envs"] = self.num_envs
         state["_layout"] = self.layout
         return state
@@ -279,11 +303,12 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         self._check_loaded(state_dict.get("_num_envs"), state_dict.get("_layout"), "state_dict")
         super().load_state_dict(state_dict)
         self._set_newest(state_dict["_newest"].clone().to(torch.long))
+        self._queue = state_dict["_queue"].clone().to(torch.long)
 
     def dumps(self, path: str | Path) -> None:
         super().dumps(path)
-        metadata = {"newest": self._newest.tolist(), "num_envs": self.num_envs,
-                    "layout": self.layout}
+        metadata = {"newest": self._newest.tolist(), "queue": self._queue.tolist(),
+                    "num_envs": self.num_envs, "layout": self.layout}
         with open(Path(path).absolute() / _NEWEST_FILE, "w") as file:
             json.dump(metadata, file)
 
@@ -299,6 +324,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         self._check_loaded(metadata.get("num_envs"), metadata.get("layout"), str(file_path))
         super().loads(path)
         self._set_newest(torch.as_tensor(metadata["newest"], dtype=torch.long))
+        self._queue = torch.as_tensor(metadata["queue"], dtype=torch.long).reshape(-1)
 
     def _check_loaded(self, num_envs: Any, layout: Any, source: str) -> None:
         if num_envs != self.num_envs or layout != self.layout:
@@ -320,6 +346,7 @@ def make_replay_buffer(
     layout: Layout = "env_major",
     scratch_dir: str | Path | None = None,
     generator: torch.Generator | None = None,
+    forced_per_batch: int | None = None,
 ) -> TensorDictReplayBuffer:
     r"""Builds a prioritised combined replay buffer ready for ``torchrl.objectives.DDPGLoss``.
 
@@ -361,6 +388,9 @@ def make_replay_buffer(
             (``storage="lazy_memmap"`` only). Defaults to a temporary directory.
         generator (torch.Generator, optional): RNG for sampling; ``None`` uses torch's global
             generator (seeded by ``torch.manual_seed``).
+        forced_per_batch (int, optional): new transitions forced into each batch;
+            ``ceil(frames_per_batch / updates_per_batch)`` forces each exactly once. Defaults to
+            ``num_envs``.
 
     Returns:
         TensorDictReplayBuffer: the buffer; ``rb.sampler`` is the PrioritizedCombinedSampler.
@@ -368,24 +398,28 @@ def make_replay_buffer(
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> rb = make_replay_buffer(capacity=1000, batch_size=32, num_envs=2)
+        >>> # 20 frames per collector batch, 5 updates after each: ceil(20 / 5) = 4 forced
+        >>> rb = make_replay_buffer(capacity=1000, batch_size=32, num_envs=2, forced_per_batch=4)
         >>> data = TensorDict({"observation": torch.randn(2, 10, 3)}, [2, 10])  # [envs, time]
-        >>> index = rb.extend(data.reshape(-1))
+        >>> index = rb.extend(data.reshape(-1))  # env 0 is 0-9, env 1 is 10-19
         >>> batch = rb.sample()
-        >>> batch["index"][-2:].tolist()
-        [9, 19]
+        >>> batch["index"][-4:].tolist()  # steps 0 and 1 of both envs
+        [0, 10, 1, 11]
         >>> batch["td_error"] = torch.rand(32)  # DDPGLoss writes this
         >>> rb.update_tensordict_priority(batch)
+        >>> rb.sampler.queued_index.numel()  # steps 2-9, forced by the next 4 updates
+        16
     """
     _check_int("capacity", capacity, 1)
     _check_int("batch_size", batch_size, 1)
     if batch_size > capacity:
         raise ValueError(f"batch_size ({batch_size}) must not exceed capacity ({capacity})")
     _check_int("num_envs", num_envs, 1)
-    if num_envs > batch_size:
+    forced = num_envs if forced_per_batch is None else forced_per_batch
+    if forced > batch_size:
         raise ValueError(
-            f"num_envs ({num_envs}) must not exceed batch_size ({batch_size}): every batch holds "
-            "the newest transition of each env"
+            f"{forced} forced new transitions (forced_per_batch, default num_envs) must not "
+            f"exceed batch_size ({batch_size})"
         )
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
@@ -396,7 +430,8 @@ def make_replay_buffer(
     else:
         store = LazyMemmapStorage(capacity, scratch_dir=scratch_dir, device=device)
     sampler = PrioritizedCombinedSampler(
-        capacity, alpha, beta, eps=eps, num_envs=num_envs, layout=layout, priority_key="td_error"
+        capacity, alpha, beta, eps=eps, num_envs=num_envs, layout=layout,
+        priority_key="td_error", forced_per_batch=forced_per_batch,
     )
     return TensorDictReplayBuffer(
         storage=store,

@@ -10,13 +10,15 @@ import envs.bullet  # noqa: F401  (first: imports pybullet without its banner)
 from envs.cameras import FIRST_PERSON, SEEN_CAMERAS, UNSEEN_CAMERAS, CameraSpec, camera_spec
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES
-from envs.pour_env import MAX_JOINT_VELOCITY, PourEnv
+from envs.pour_env import MAX_JOINT_VELOCITY, TASK_STATE_NAMES, TASK_STATE_SCALE, PourEnv
 from envs.recording import DATASET_PRESETS, make_dataset, record_dataset_if_missing, record_demo
 
 __all__ = [
     "FIRST_PERSON",
     "LABEL_NAMES",
     "MAX_JOINT_VELOCITY",
+    "TASK_STATE_NAMES",
+    "TASK_STATE_SCALE",
     "SEEN_CAMERAS",
     "UNSEEN_CAMERAS",
     "CameraSpec",

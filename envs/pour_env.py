@@ -20,7 +20,12 @@ fraction). The paper's imitation reward is not the env's business: ``ExpertAlign
 computes it from the pixels.
 
 info (every step and at reset): ``beads_in_target`` (fraction in [0, 1]), ``labels`` (dict of ints,
-see ``envs.labels``), ``target_toppled`` and ``source_cup_lost`` (bools), ``step`` (int).
+see ``envs.labels``), ``target_toppled`` and ``source_cup_lost`` (bools), ``step`` (int), and
+``task_state``: float32 [7], the task in a few numbers (``TASK_STATE_NAMES``): the source cup's
+middle (x, y, z, world, m), its signed tilt towards the target (rad), and the fractions of beads in
+the source cup, in the target cup and spilled (neither). ``TASK_STATE_SCALE`` is a typical size of
+each part (5 cm, 20 degrees, a quarter of the beads), so that ``(a - b) / TASK_STATE_SCALE`` weighs
+them alike; the ``state`` reward of the agents uses it.
 
 Episodes end with ``terminated`` when the target cup tilts past 45 degrees (knocked over) or the
 source cup leaves ``WORKSPACE_BOUNDS`` (the cup is rigidly part of the arm, so "lost" means driven
@@ -63,7 +68,22 @@ START_JOINT_JITTER = 0.05
 WORKSPACE_BOUNDS = ((-0.1, 0.85), (-0.6, 0.6), (0.0, 0.9))
 TOPPLE_COS = float(np.cos(np.radians(45.0)))
 SETTLE_SECONDS = 0.25
+TASK_STATE_NAMES = (
+    "source_x", "source_y", "source_z", "source_tilt", "beads_in_source", "beads_in_target",
+    "beads_spilled",
+)
+TASK_STATE_SCALE = np.array([0.05, 0.05, 0.05, np.radians(20.0), 0.25, 0.25, 0.25])
 MAX_SIM_JOINT_VELOCITY = 100.0  # pybullet clamps joint speeds here (its default maxJointVelocity)
+
+
+def task_state(m: PourMeasures) -> np.ndarray:
+    """The ``task_state`` info entry (see the module docstring) of one measurement."""
+    spilled = max(1.0 - m.beads_in_source - m.beads_in_target, 0.0)
+    return np.array(
+        [*m.source_middle, np.radians(m.signed_tilt_deg), m.beads_in_source, m.beads_in_target,
+         spilled],
+        dtype=np.float32,
+    )
 
 
 class PourEnv(gymnasium.Env):
@@ -270,6 +290,7 @@ class PourEnv(gymnasium.Env):
             "target_toppled": m.target_upright_cos < TOPPLE_COS,
             "source_cup_lost": lost,
             "step": self.step_count,
+            "task_state": task_state(m),
         }
         return obs, info
 

@@ -1,16 +1,29 @@
 """The pieces of an imitation agent on the pour world that the DDPG recipe composes.
 
-- :mod:`~atnet_rl.agents.pour_env`: the pour world wrapped for TorchRL with the embedding state,
-  the expert-alignment reward and render/physics timing (:func:`make_pour_env`).
+- :mod:`~atnet_rl.agents.imitation_env`: the pour world wrapped for TorchRL with the embedding
+  state, the time feature and the expert-alignment reward (:func:`make_pour_env`).
+- :mod:`~atnet_rl.agents.reward_sources`: what the reward compares (embedding, joints, task
+  state) and the expert's trajectory of it.
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
+- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the collector, the
+  best actor and the checkpoint.
 - :mod:`~atnet_rl.agents.expert_video`: reading, checking and recording the expert video.
 - :mod:`~atnet_rl.agents.policy_evaluation`: deterministic evaluation, joint-trajectory
   distance, the side-by-side video.
-- :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint.
+- :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint file.
 - :mod:`~atnet_rl.agents.throughput`: stage timers, embedding forward timer, peak memory.
 """
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
+from atnet_rl.agents.ddpg import (
+    BestActor,
+    Learner,
+    Progress,
+    TrainingCheckpoint,
+    forced_per_update,
+    make_collector,
+    strip_for_buffer,
+)
 from atnet_rl.agents.expert_video import (
     ExpertVideo,
     ExpertVideoError,
@@ -19,18 +32,25 @@ from atnet_rl.agents.expert_video import (
     read_video_frames,
     record_expert_demo,
 )
+from atnet_rl.agents.imitation_env import (
+    EMBEDDING_KEY,
+    NOT_FOR_BUFFER,
+    SeededEpisodes,
+    make_base_env,
+    make_pour_env,
+    state_keys,
+)
 from atnet_rl.agents.policy_evaluation import (
     EvaluationResult,
     evaluate_policy,
     joint_trajectory_distance,
     write_side_by_side_video,
 )
-from atnet_rl.agents.pour_env import (
-    EMBEDDING_KEY,
-    NOT_FOR_BUFFER,
-    TimedPourEnv,
-    make_base_env,
-    make_pour_env,
+from atnet_rl.agents.reward_sources import (
+    REWARD_SOURCES,
+    AlignmentTarget,
+    alignment_target,
+    check_reward_source,
 )
 from atnet_rl.agents.throughput import ForwardTimer, StageTimer, format_seconds, peak_memory_bytes
 from atnet_rl.agents.training_state import load_training_state, save_training_state
@@ -38,20 +58,30 @@ from atnet_rl.agents.training_state import load_training_state, save_training_st
 __all__ = [
     "EMBEDDING_KEY",
     "NOT_FOR_BUFFER",
+    "REWARD_SOURCES",
+    "AlignmentTarget",
+    "BestActor",
     "EvaluationResult",
     "ExpertVideo",
     "ExpertVideoError",
     "ForwardTimer",
+    "Learner",
+    "Progress",
+    "SeededEpisodes",
     "ShortExpertVideoWarning",
     "StageTimer",
-    "TimedPourEnv",
+    "TrainingCheckpoint",
+    "alignment_target",
+    "check_reward_source",
     "evaluate_policy",
+    "forced_per_update",
     "format_seconds",
     "joint_trajectory_distance",
     "load_expert_video",
     "load_training_state",
     "make_actor",
     "make_base_env",
+    "make_collector",
     "make_critic",
     "make_exploration_policy",
     "make_pour_env",
@@ -59,5 +89,7 @@ __all__ = [
     "read_video_frames",
     "record_expert_demo",
     "save_training_state",
+    "state_keys",
+    "strip_for_buffer",
     "write_side_by_side_video",
 ]

@@ -30,10 +30,10 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from atnet_rl.data import demo_exists, read_video, write_demo
+from atnet_rl.data.video_decode import CropMode, VideoTiming, decode_video
 
 EXPERT_VIEW_FILE = "view0.mp4"
 
@@ -48,11 +48,17 @@ class ShortExpertVideoWarning(UserWarning):
 
 @dataclass
 class ExpertVideo:
-    """Frames ``uint8 [T, H, W, 3]`` (RGB) of the expert video, its joints if known, its source."""
+    """Frames ``uint8 [T, H, W, 3]`` (RGB) of the expert video, its joints if known, its source.
+
+    ``timing`` says which source frames were kept (resampling to the env's rate) and ``report``
+    says it in one line, with the span of the video that one episode uses.
+    """
 
     frames: np.ndarray
     joint_pos: np.ndarray | None
     source: Path
+    timing: VideoTiming | None = None
+    report: str = ""
 
 
 def read_video_frames(path: str | os.PathLike) -> np.ndarray:
@@ -68,56 +74,87 @@ def read_video_frames(path: str | os.PathLike) -> np.ndarray:
 
 
 def load_expert_video(
-    path: str | os.PathLike, episode_steps: int, image_size: int | None = None
+    path: str | os.PathLike,
+    episode_steps: int,
+    image_size: int | None = None,
+    *,
+    fps: float | None = None,
+    control_hz: float | None = None,
+    crop: CropMode = "center",
+    side_pad: int = 200,
 ) -> ExpertVideo:
-    """Reads and checks the expert video for episodes of ``episode_steps`` steps.
+    """Reads, checks and resamples the expert video for episodes of ``episode_steps`` steps.
+
+    Frames are decoded one at a time and squared and resized as they are read, exactly as the
+    dataset reader does (:func:`atnet_rl.data.video_decode.decode_video`), so the embedding sees
+    the expert the way it saw its training videos, and memory holds only the output frames. The
+    video is resampled in time to the env's control rate: frame ``k`` is the one nearest to
+    ``k / control_hz`` seconds, so the expert moves at the speed it was filmed at whatever the
+    camera's frame rate; a demo's ``joint_pos`` is resampled with it.
 
     Args:
         path: a video file, or a demo directory (its ``view0.mp4`` and ``meta.json``).
         episode_steps: the env's episode length in steps; ``episode_steps + 1`` frames are
             needed (reset frame + one per step).
-        image_size: resize the frames to this square size (area interpolation); ``None``
-            keeps them.
+        image_size: side of the square frames; ``None`` keeps the frames' own size and shape
+            (full-size frames: only for small videos).
+        fps: the video's frame rate, overriding the container's (needed when it reports none).
+        control_hz: the env's actions per second; ``None``: the pour world's default rate
+            (``envs.PourEnv``, 20 Hz), at which the recorded expert demos are written.
+        crop: how non-square frames become square (``"center"``, the reader's default,
+            ``"pad"`` or ``"stretch"``); used with ``image_size``.
+        side_pad: the black side padding of ``crop="center"``.
 
     Raises:
         ExpertVideoError: see :func:`read_video_frames`; a demo directory that is incomplete;
-            a ``joint_pos`` in ``meta.json`` whose length differs from the video's.
+            a ``joint_pos`` in ``meta.json`` whose length differs from the video's; frames
+            smaller than the crop; ``fps`` not positive; no ``fps`` and a container that
+            reports none. Each message names the file.
 
     Warns:
-        ShortExpertVideoWarning: fewer than ``episode_steps + 1`` frames.
+        ShortExpertVideoWarning: fewer than ``episode_steps + 1`` frames after resampling.
     """
     path = Path(path)
+    if control_hz is None:
+        import envs  # the pour world's rate; imported here like record_expert_demo does
+
+        control_hz = float(envs.PourEnv.metadata["render_fps"])
     joint_pos = None
+    video = path
     if path.is_dir():
         if not demo_exists(path):
             raise ExpertVideoError(
                 f"expert demo directory {path} is incomplete (expected {EXPERT_VIEW_FILE}, "
                 "labels.csv and meta.json written by atnet_rl.data.write_demo)"
             )
-        frames = read_video_frames(path / EXPERT_VIEW_FILE)
+        video = path / EXPERT_VIEW_FILE
+    try:
+        frames, timing = decode_video(video, image_size, crop, side_pad, fps=fps,
+                                      target_fps=control_hz, allow_upscale=False)
+    except (FileNotFoundError, ValueError) as err:
+        raise ExpertVideoError(f"expert video: {err}") from err
+    if path.is_dir():
         meta = json.loads((path / "meta.json").read_text())
         if "joint_pos" in meta:
             joint_pos = np.asarray(meta["joint_pos"], dtype=np.float64)
-            if len(joint_pos) != len(frames):
+            if len(joint_pos) != timing.source_frames:
                 raise ExpertVideoError(
                     f"{path / 'meta.json'}: joint_pos has {len(joint_pos)} rows, the video "
-                    f"{path / EXPERT_VIEW_FILE} has {len(frames)} frames; they must match"
+                    f"{video} has {timing.source_frames} frames; they must match"
                 )
-    else:
-        frames = read_video_frames(path)
+            joint_pos = joint_pos[timing.source_indices]
     needed = episode_steps + 1
     if len(frames) < needed:
         warnings.warn(
-            f"expert video {path} has {len(frames)} frames, an episode of {episode_steps} steps "
-            f"needs {needed}; steps past frame {len(frames) - 1} are compared with its last frame",
+            f"expert video {path} has {len(frames)} frames at {control_hz:g} Hz, an episode of "
+            f"{episode_steps} steps needs {needed}; steps past frame {len(frames) - 1} are "
+            "compared with its last frame",
             ShortExpertVideoWarning,
             stacklevel=2,
         )
-    if image_size is not None and frames.shape[1:3] != (image_size, image_size):
-        frames = np.stack(
-            [cv2.resize(f, (image_size, image_size), interpolation=cv2.INTER_AREA) for f in frames]
-        )
-    return ExpertVideo(frames=frames, joint_pos=joint_pos, source=path)
+    report = f"expert video {timing.describe(used=needed)} (episode of {episode_steps} steps)"
+    return ExpertVideo(frames=frames, joint_pos=joint_pos, source=path, timing=timing,
+                       report=report)
 
 
 def write_expert_demo(
@@ -152,7 +189,8 @@ def record_expert_demo(
     The env is reset with ``seed`` (which fixes the scene layout) and stepped ``episode_steps``
     times with ``envs.ScriptedExpert`` (failures do not end the episode), giving
     ``episode_steps + 1`` frames and joint states. ``meta.json`` holds ``seed``, ``camera``,
-    ``failure``, ``beads_in_target`` (at the end) and ``joint_pos``.
+    ``failure``, ``beads_in_target`` (at the end), ``joint_pos`` and ``task_state`` (the env's
+    ``info["task_state"]`` per frame, for the ``state`` reward).
 
     Args:
         directory: the demo directory to write (atomically, by :func:`atnet_rl.data.write_demo`).
@@ -176,11 +214,13 @@ def record_expert_demo(
         expert = envs.ScriptedExpert(env, failure=failure, seed=seed)
         obs, info = env.reset(seed=seed)
         frames, joints, labels = [obs["pixels"]], [obs["joint_pos"]], [info["labels"]]
+        task_state = [info["task_state"]]
         for _ in range(episode_steps):
             obs, _, _, _, info = env.step(expert(obs))
             frames.append(obs["pixels"])
             joints.append(obs["joint_pos"])
             labels.append(info["labels"])
+            task_state.append(info["task_state"])
     finally:
         env.close()
     meta = {
@@ -189,6 +229,7 @@ def record_expert_demo(
         "failure": failure,
         "beads_in_target": float(info["beads_in_target"]),
         "role": "expert video for ddpg_pour (not in any embedding dataset)",
+        "task_state": np.stack(task_state).astype(np.float64).tolist(),
     }
     return write_expert_demo(
         directory, np.stack(frames), np.stack(joints), labels, meta, fps=env.metadata["render_fps"]

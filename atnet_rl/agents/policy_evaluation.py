@@ -97,6 +97,7 @@ def evaluate_policy(
     success_threshold: float = 0.7,
     keep_frames: bool = True,
     pixels_key: str = "pixels",
+    seed: int | None = None,
 ) -> EvaluationResult:
     """Runs ``episodes`` rollouts with the deterministic (noise-free) ``actor``.
 
@@ -112,10 +113,15 @@ def evaluate_policy(
         success_threshold (float): bead fraction for an episode to count as a success.
         keep_frames (bool): keep the first episode's frames ``uint8 [T+1, H, W, 3]``.
         pixels_key (str): where the frames are.
+        seed (int, optional): ``env.set_seed(seed)`` first, so that every evaluation with one
+            seed replays the same start poses (an env of
+            :class:`~atnet_rl.agents.imitation_env.SeededEpisodes`).
     """
     if episodes < 1:
         raise ValueError(f"eval episodes must be >= 1, got {episodes}")
     returns, beads, distances, frames = [], [], [], None
+    if seed is not None:
+        env.set_seed(seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         for episode in tqdm.trange(episodes, desc="eval", leave=False):
             rollout = env.rollout(max_steps, actor, break_when_any_done=True)

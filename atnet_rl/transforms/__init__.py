@@ -1,6 +1,8 @@
-"""TorchRL transforms: AT-Net embeddings as observations, expert alignment as the reward."""
+"""TorchRL transforms: AT-Net embeddings as observations, time in the state, expert alignment as
+the reward."""
 
 from atnet_rl.transforms.embedding import ATNetEmbedding
 from atnet_rl.transforms.expert_reward import ExpertAlignmentReward
+from atnet_rl.transforms.time_feature import TimeFeature
 
-__all__ = ["ATNetEmbedding", "ExpertAlignmentReward"]
+__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "TimeFeature"]

@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from atnet_rl.data import read_video
+from atnet_rl.data.video_decode import CropMode, decode_video
 from atnet_rl.transforms.embedding import ATNetEmbedding
 
 # Frames embedded per forward pass when building an expert trajectory from a video.
@@ -39,6 +39,13 @@ class ExpertAlignmentReward(Transform):
     - ``normalize=True``: the distance is divided by the expert's own mean step distance
       ``mean_k ||E[k+1] - E[k]||`` (computed once), so ``-1`` means "one typical expert step
       away" whatever the embedding's scale.
+    - ``weights=w``: every distance is taken in the weighted space ``x * w`` (``w`` a ``[D]``
+      tensor), the expert's step distance too; it lets parts of a vector in other units (metres,
+      radians, fractions) count alike.
+
+    Any vector can stand in for the embedding (``in_key``): the agents of this library also pay
+    for matching the expert's joint angles or its task state (``reward.source`` of the DDPG
+    recipe), the ceilings that a perfect embedding could give.
 
     In a :class:`~torchrl.envs.TransformedEnv` the transforms run in order on each step output,
     so :class:`~torchrl.envs.StepCounter` and the embedding transform must come before this one.
@@ -60,6 +67,8 @@ class ExpertAlignmentReward(Transform):
         scale (float): the reward multiplier. Defaults to ``1.0``.
         window (int): the time tolerance ``w`` in steps (see above). Defaults to ``0``.
         normalize (bool): divide by the expert's mean step distance. Defaults to ``False``.
+        weights (Tensor, optional): ``[D]`` positive weights of the entries. Defaults to none
+            (all 1).
 
     Examples:
         >>> import torch
@@ -79,6 +88,7 @@ class ExpertAlignmentReward(Transform):
         scale: float = 1.0,
         window: int = 0,
         normalize: bool = False,
+        weights: torch.Tensor | None = None,
     ):
         if not isinstance(expert, torch.Tensor) or expert.ndim != 2 or expert.shape[0] < 1:
             shape = tuple(expert.shape) if isinstance(expert, torch.Tensor) else type(expert)
@@ -95,12 +105,21 @@ class ExpertAlignmentReward(Transform):
         self.scale = float(scale)
         self.window = int(window)
         self.normalize = normalize
+        if weights is not None:
+            weights = torch.as_tensor(weights, dtype=torch.float32)
+            if weights.shape != expert.shape[-1:] or not bool((weights > 0).all()):
+                raise ValueError(
+                    f"weights must be {expert.shape[-1]} positive numbers, one per entry of the "
+                    f"expert trajectory; got {weights.tolist()}"
+                )
+            weights = weights.clone()
+        self.register_buffer("weights", weights)
         expert = expert.detach().to(torch.float32).clone()
         self.register_buffer("expert", expert)
         if normalize:
             if expert.shape[0] < 2:
                 raise ValueError("normalize=True needs an expert of at least 2 frames")
-            step = (expert[1:] - expert[:-1]).norm(dim=-1).mean()
+            step = self._weighted(expert[1:] - expert[:-1]).norm(dim=-1).mean()
             if step <= 0:
                 raise ValueError("normalize=True: the expert's frames are all identical")
             self.register_buffer("expert_step_distance", step)
@@ -130,10 +149,40 @@ class ExpertAlignmentReward(Transform):
 
     @classmethod
     def from_video(
-        cls, path: str | Path, embedding: ATNetEmbedding, **kwargs
+        cls,
+        path: str | Path,
+        embedding: ATNetEmbedding,
+        *,
+        fps: float | None = None,
+        control_hz: float | None = None,
+        crop: CropMode = "center",
+        side_pad: int = 200,
+        **kwargs,
     ) -> ExpertAlignmentReward:
-        """Builds the reward from every frame of an expert video file (read with OpenCV, as RGB)."""
-        return cls.from_frames(read_video(path), embedding, **kwargs)
+        """Builds the reward from an expert video file, preprocessed as the dataset reader does.
+
+        Frames are decoded one at a time and cropped (``crop``, the reader's centre square by
+        default) and resized to ``embedding.image_size`` as they are read
+        (:func:`atnet_rl.data.video_decode.decode_video`), so the network sees the pixels it was
+        trained on and memory holds only the small frames, whatever the video's length and
+        resolution. With ``control_hz`` (the env's actions per second) the video is resampled in
+        time to it, so expert frame ``t`` is what the expert looked like ``t / control_hz``
+        seconds in; without it every frame is one step. ``fps`` overrides the container's frame
+        rate. The returned reward's ``video_timing`` says which source frames were used.
+
+        Raises:
+            FileNotFoundError: the file does not exist.
+            ValueError: naming the file: unreadable or empty; frames smaller than the crop;
+                ``fps`` not positive; resampling a video whose container reports no frame rate
+                without ``fps``.
+        """
+        frames, timing = decode_video(
+            path, embedding.image_size, crop, side_pad, fps=fps, target_fps=control_hz,
+            allow_upscale=False,
+        )
+        reward = cls.from_frames(frames, embedding, **kwargs)
+        reward.video_timing = timing
+        return reward
 
     def _reward(self, embedding: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
         steps, width = self.expert.shape
@@ -145,10 +194,16 @@ class ExpertAlignmentReward(Transform):
         expert = self.expert.to(embedding.device)
         t = step_count.reshape(embedding.shape[:-1]).to(expert.device).long().clamp(0, steps - 1)
         index = (t.unsqueeze(-1) + self._offsets.to(expert.device)).clamp(0, steps - 1)
-        distance = (embedding.unsqueeze(-2).float() - expert[index]).norm(dim=-1).amin(-1)
+        difference = self._weighted(embedding.unsqueeze(-2).float() - expert[index])
+        distance = difference.norm(dim=-1).amin(-1)
         if self.normalize:
             distance = distance / self.expert_step_distance.to(distance.device)
         return (-self.scale * distance).unsqueeze(-1)
+
+    def _weighted(self, difference: torch.Tensor) -> torch.Tensor:
+        if self.weights is None:
+            return difference
+        return difference * self.weights.to(difference.device)
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey, where: str) -> torch.Tensor:
         value = tensordict.get(key, None)

@@ -25,6 +25,11 @@ env:
   terminate_on_failure: false  # true: end an episode when the target topples or the cup leaves the
                             # workspace; off because the all-negative reward would pay for ending early
 
+state:
+  time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
+                            # (expert frame t), so without it the MDP is not Markov (Pardo et al. 2018);
+                            # false: the paper's state exactly (embedding, joint angles, joint velocities)
+
 demos:
   root: runs/datasets/ddpg_pour  # where the embedding's demo dataset is recorded (reused when present)
   preset: null              # a named envs.make_dataset preset (default | paper); null: the counts below
@@ -53,8 +58,12 @@ expert:
   video: null               # your own expert video (file or demo dir); null: record one
   seed: 10007               # seed of the recorded expert demo (not used by the demo dataset)
   failure: null             # record a failed expert instead: miss | early | topple | shallow
+  fps: null                 # frame rate of expert.video (null: the container's); resampled to the env's 20 Hz
 
 reward:
+  source: embedding         # embedding: the paper's -||E_env(t) - E_expert(t)||; joints: the expert demo's
+                            # joint angles; state: its task state (cup position and tilt, bead fractions).
+                            # joints and state are ceilings (a perfect embedding) and need a recorded expert
   scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)||; 0.1 keeps the critic's targets
                             # O(100): measured, at 1.0 the default run's reward collapsed near episode 230
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
@@ -103,8 +112,11 @@ logger:
   reward_window: 10         # moving-average window of the reward curve, in episodes
 
 eval:
-  episodes: 5               # deterministic evaluation episodes at the end
-  every_frames: 0           # also evaluate during training every so many frames (0: only at the end)
+  episodes: 10              # deterministic episodes of each evaluation during training (same start poses)
+  every_frames: 2000        # evaluate every so many frames (0: only at the end)
+  keep_best: true           # the final evaluation uses the actor with the best evaluation return so far
+                            # (the agent's own reward; the beads are not looked at)
+  final_episodes: 10        # deterministic episodes of the final evaluation, from other start poses
   success_threshold: 0.7    # bead fraction for an episode to count as a successful pour
   video_fps: 20             # frame rate of the side-by-side video
 
@@ -129,7 +141,8 @@ presets:
     optim:
       utd_ratio: 1.0
     eval:
-      episodes: 20
+      final_episodes: 20
+      every_frames: 20000
     run:
       name: paper
       checkpoint_every_frames: 20000

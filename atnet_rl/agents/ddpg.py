@@ -1,0 +1,238 @@
+"""DDPG's learning side, TorchRL throughout: loss, optimisers, collector, the update, checkpoints.
+
+The recipe's loop is::
+
+    for data in collector:                       # frames_per_batch new transitions
+        buffer.extend(strip(data))               # prioritised combined replay
+        learner.update(buffer, updates)          # DDPGLoss -> Adam -> SoftUpdate -> priorities
+
+:class:`Learner` holds what changes during learning (loss module with actor, critic and their
+target copies, both optimisers, the soft update) and :class:`TrainingCheckpoint` writes and reads
+everything a killed run needs to go on: the learner, the exploration annealing, the replay buffer,
+the counters, the episode history and torch's RNG.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.objectives import DDPGLoss, SoftUpdate
+
+from atnet_rl.agents.training_state import load_training_state, save_training_state
+
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+
+def forced_per_update(frames_per_batch: int, updates_per_batch: int) -> int:
+    """New transitions to force into each update so each is forced once over a batch's updates."""
+    return max(math.ceil(frames_per_batch / max(updates_per_batch, 1)), 1)
+
+
+def make_collector(
+    env: EnvBase,
+    policy: TensorDictModule,
+    frames_per_batch: int,
+    total_frames: int,
+    init_random_frames: int,
+) -> Collector:
+    """TorchRL's single-process collector; the env's own seeding fixes its episodes."""
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames,
+        init_random_frames=init_random_frames or None,
+    )
+
+
+@dataclass
+class Learner:
+    """DDPG's update: critic regression, then the actor, then the targets and the priorities.
+
+    Args:
+        actor, critic: from :func:`atnet_rl.agents.make_actor` / :func:`make_critic`.
+        gamma: discount.
+        loss_function: the critic's regression loss (``l2``, ``l1``, ``smooth_l1``).
+        target_update_eps: :class:`~torchrl.objectives.SoftUpdate`'s ``eps`` (target <- eps *
+            target + (1 - eps) * online).
+        lr_actor, lr_critic, weight_decay: Adam's.
+        max_grad_norm: gradient clipping per network; 0 turns it off.
+    """
+
+    actor: TensorDictSequential
+    critic: TensorDictModule
+    gamma: float = 0.99
+    loss_function: str = "l2"
+    target_update_eps: float = 0.995
+    lr_actor: float = 3e-4
+    lr_critic: float = 1e-3
+    weight_decay: float = 0.0
+    max_grad_norm: float = 10.0
+    updates: int = 0
+    loss: DDPGLoss = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.loss_function not in LOSS_FUNCTIONS:
+            raise ValueError(
+                f"loss_function must be one of {LOSS_FUNCTIONS}, got {self.loss_function!r}"
+            )
+        self.loss = DDPGLoss(self.actor, self.critic, loss_function=self.loss_function,
+                             delay_actor=True, delay_value=True)
+        self.loss.make_value_estimator(gamma=self.gamma)
+        self.target_update = SoftUpdate(self.loss, eps=self.target_update_eps)
+        self.optim_actor = torch.optim.Adam(
+            self.loss.actor_network_params.flatten_keys().values(), lr=self.lr_actor,
+            weight_decay=self.weight_decay,
+        )
+        self.optim_critic = torch.optim.Adam(
+            self.loss.value_network_params.flatten_keys().values(), lr=self.lr_critic,
+            weight_decay=self.weight_decay,
+        )
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        optimizer.zero_grad()
+        loss.backward()
+        if self.max_grad_norm > 0:
+            params = [p for group in optimizer.param_groups for p in group["params"]]
+            torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        optimizer.step()
+
+    def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
+        """``count`` updates on batches of ``buffer``; returns the mean losses."""
+        value_total = actor_total = 0.0
+        for _ in range(count):
+            batch = buffer.sample()
+            value_loss, _ = self.loss.loss_value(batch)  # writes "td_error" into batch
+            self._step(self.optim_critic, value_loss)
+            actor_loss, _ = self.loss.loss_actor(batch)
+            self._step(self.optim_actor, actor_loss)
+            self.target_update.step()
+            buffer.update_tensordict_priority(batch)
+            value_total += value_loss.item()
+            actor_total += actor_loss.item()
+        self.updates += count
+        count = max(count, 1)
+        return {"loss_value": value_total / count, "loss_actor": actor_total / count,
+                "updates": self.updates}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"loss": self.loss.state_dict(), "optim_actor": self.optim_actor.state_dict(),
+                "optim_critic": self.optim_critic.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optim_actor.load_state_dict(state["optim_actor"])
+        self.optim_critic.load_state_dict(state["optim_critic"])
+        self.updates = int(state["updates"])
+
+
+@dataclass
+class BestActor:
+    """The actor weights with the highest evaluation return so far (``None`` before any)."""
+
+    score: float = -math.inf
+    frames: int = 0
+    weights: dict[str, torch.Tensor] | None = None
+
+    def offer(self, actor: torch.nn.Module, score: float, frames: int) -> bool:
+        """Keeps ``actor``'s weights if ``score`` beats the best; returns whether it did."""
+        if score <= self.score:
+            return False
+        self.score, self.frames = float(score), int(frames)
+        self.weights = copy.deepcopy(actor.state_dict())
+        return True
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"score": self.score, "frames": self.frames, "weights": self.weights}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.score, self.frames = float(state["score"]), int(state["frames"])
+        self.weights = state["weights"]
+
+
+@dataclass
+class Progress:
+    """The counters and histories of a run (all of it goes into the checkpoint)."""
+
+    frames: int = 0
+    episodes: list[dict[str, float]] = field(default_factory=list)
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"frames": self.frames, "episodes": self.episodes, "evaluations": self.evaluations,
+                "seconds": self.seconds}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.frames = int(state["frames"])
+        self.episodes = list(state["episodes"])
+        self.evaluations = list(state["evaluations"])
+        self.seconds = dict(state["seconds"])
+
+
+@dataclass
+class TrainingCheckpoint:
+    """``run_dir/checkpoint.pt`` plus ``run_dir/replay_buffer_<frames>/``, replaced atomically.
+
+    The buffer directory is written under a temporary name and renamed, the checkpoint file
+    (which names the buffer directory) is then replaced in one step, and only after that are
+    older buffer directories removed: a run killed at any point leaves a complete pair.
+    """
+
+    run_dir: Path
+    name: str = "checkpoint.pt"
+
+    @property
+    def path(self) -> Path:
+        return self.run_dir / self.name
+
+    def exists(self) -> bool:
+        return self.path.is_file()
+
+    def save(self, buffer: TensorDictReplayBuffer, frames: int, **parts: Any) -> Path:
+        """Writes ``parts`` (objects with ``state_dict``, or plain state) and the buffer."""
+        buffer_dir = f"replay_buffer_{frames}"
+        partial = self.run_dir / f".{buffer_dir}.partial"
+        shutil.rmtree(partial, ignore_errors=True)
+        buffer.dumps(partial)
+        shutil.rmtree(self.run_dir / buffer_dir, ignore_errors=True)
+        partial.rename(self.run_dir / buffer_dir)
+        state = {k: v.state_dict() if hasattr(v, "state_dict") else v for k, v in parts.items()}
+        save_training_state(self.path, replay_buffer=buffer_dir, torch_rng=torch.get_rng_state(),
+                            **state)
+        for old in self.run_dir.glob("replay_buffer_*"):
+            if old.name != buffer_dir:
+                shutil.rmtree(old)
+        return self.path
+
+    def peek(self) -> dict[str, Any]:
+        """The stored state, restoring nothing."""
+        return load_training_state(self.path)
+
+    def load(self, buffer: TensorDictReplayBuffer, **parts: Any) -> dict[str, Any]:
+        """Restores ``parts`` and the buffer; returns the whole stored state.
+
+        torch's RNG state is not restored here: call ``torch.set_rng_state(state["torch_rng"])``
+        once everything that draws at construction (the collector) is built.
+        """
+        state = load_training_state(self.path)
+        for key, part in parts.items():
+            part.load_state_dict(state[key])
+        buffer.loads(self.run_dir / state["replay_buffer"])
+        return state
+
+
+def strip_for_buffer(data: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
+    """The collector batch flattened, without the per-step entries the buffer does not need."""
+    return data.reshape(-1).exclude(*keys, *[("next", key) for key in keys])

@@ -1,0 +1,243 @@
+"""The agent's env: the pour world wrapped for TorchRL, with the imitation state and reward.
+
+One env step, in order::
+
+    envs.PourEnv (pixels, joint_pos, joint_vel; info: beads_in_target, task_state)   in each worker
+      -> SeededEpisodes: episode k from seed + k, every episode in one scene (or not)
+      -> GymWrapper (TorchRL)                       [ParallelEnv of n workers when n > 1]
+    TransformedEnv(Compose(                                                  in the main process
+      InitTracker,             "is_init" for the Ornstein-Uhlenbeck noise
+      StepCounter(N),          "step_count", truncation after N steps
+      ATNetEmbedding,          pixels -> "atnet_embedding" (pixels dropped unless kept)
+      TimeFeature(N),          "time_feature" = t / N          (state.time_feature=true)
+      ExpertAlignmentReward,   "reward" = -||x(t) - X_expert(t)||, x the reward source's entry
+      CatTensors,              (embedding, joint_pos, joint_vel[, time_feature]) -> "observation"
+      RewardSum))              "episode_reward"
+
+The paper's MDP state (Section II-C) is the image embedding plus the joint angles and velocities;
+the time feature is ours and on by default, because the reward is indexed by time
+(:class:`~atnet_rl.transforms.TimeFeature` says why). The embedding transform sits outside the
+:class:`~torchrl.envs.ParallelEnv`, so one network embeds the frames of every worker in one batch;
+the workers only simulate and render.
+
+Layouts: ``layout_seed=s`` builds every episode in the scene of the expert video recorded with seed
+``s`` (its robot base offset and target cup), from a start pose that differs per episode (the
+env's seeded generator, +-``envs.pour_env.START_JOINT_JITTER`` rad per joint), so that evaluation
+episodes are not copies of one another; ``None`` draws a new layout per episode.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from torchrl.data import Unbounded
+from torchrl.envs import (
+    CatTensors,
+    Compose,
+    GymWrapper,
+    InitTracker,
+    ParallelEnv,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.gym_like import default_info_dict_reader
+
+from atnet_rl.agents.reward_sources import AlignmentTarget
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
+
+EMBEDDING_KEY = "atnet_embedding"
+TIME_KEY = "time_feature"
+PAPER_STATE_KEYS = (EMBEDDING_KEY, "joint_pos", "joint_vel")
+TASK_STATE_WIDTH = 7  # envs.TASK_STATE_NAMES
+WORKER_SEED_STRIDE = 1_000_000  # episode seeds of ParallelEnv worker i: seed + i * stride + k
+# Entries the replay buffer does not need: the state is in "observation" (the reward source's
+# entry stays out too: rewards are computed once, at collection).
+NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, *PAPER_STATE_KEYS)
+
+
+def state_keys(time_feature: bool) -> tuple[str, ...]:
+    """The entries concatenated into the agent's ``"observation"``, in order."""
+    return (*PAPER_STATE_KEYS, TIME_KEY) if time_feature else PAPER_STATE_KEYS
+
+
+class SeededEpisodes(gymnasium.Wrapper):
+    """Episode ``k`` is ``reset(seed=seed + k)``; every episode in one scene if ``layout_seed``.
+
+    Why: with one seed per episode index, episode ``k`` starts from the same pose whatever came
+    before it, so a run resumed at an episode boundary (``first_episode=k``) collects exactly the
+    episodes of an uninterrupted one, and every evaluation can replay the same start poses. A
+    reset with an explicit seed (TorchRL's ``set_seed``) restarts the sequence there.
+
+    ``layout_seed=s`` builds every episode in the scene of ``reset(seed=s)``, from the start pose of
+    its own seed (``PourEnv``'s ``layout_seed`` option). It also casts the info entries that
+    TorchRL's info reader keeps (``beads_in_target``, ``task_state``) to float32.
+
+    Args:
+        env: an ``envs.PourEnv`` (possibly wrapped).
+        seed: seed of episode 0; ``None``: the env's own generator goes on from reset to reset.
+        layout_seed: the scene of every episode; ``None``: the scene of each episode's seed.
+        first_episode: the index of the first episode (a resumed run's episodes so far).
+    """
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        seed: int | None = None,
+        layout_seed: int | None = None,
+        first_episode: int = 0,
+    ) -> None:
+        super().__init__(env)
+        self.seed = seed
+        self.layout_seed = layout_seed
+        self.episode = first_episode
+
+    @staticmethod
+    def _info(info: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "beads_in_target": np.float32(info["beads_in_target"]),
+            "task_state": np.asarray(info["task_state"], dtype=np.float32),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self.seed, self.episode = int(seed), 0
+        if self.seed is not None:
+            seed = self.seed + self.episode
+        self.episode += 1
+        if self.layout_seed is not None:
+            options = {**(options or {}), "layout_seed": self.layout_seed}
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, self._info(info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._info(info)
+
+
+def make_base_env(
+    image_size: int = 64,
+    policy_camera: str = "third_person_0",
+    num_beads: int = 30,
+    max_episode_steps: int = 100,
+    layout_seed: int | None = None,
+    terminate_on_failure: bool = False,
+    seed: int | None = None,
+    first_episode: int = 0,
+) -> GymWrapper:
+    """One pour world as a TorchRL env: ``pixels``, ``joint_pos``, ``joint_vel`` and the info
+    entries ``beads_in_target`` (float32 scalar) and ``task_state`` (float32 [7]) in every step.
+
+    Module level and keyword-only in use so that ``functools.partial(make_base_env, ...)``
+    pickles into :class:`~torchrl.envs.ParallelEnv` workers.
+
+    ``terminate_on_failure`` defaults to ``False`` here (PourEnv's default is ``True``): the
+    expert-alignment reward is negative at every step, so an episode that ends when the target
+    cup is knocked over would pay the agent for knocking it over early. Fixed-length episodes
+    compare the agent with the whole expert video instead. ``seed``, ``layout_seed`` and
+    ``first_episode``: see :class:`SeededEpisodes`.
+    """
+    import envs  # the pybullet world; imported here so that workers import it themselves
+
+    env = envs.PourEnv(
+        image_size=image_size,
+        policy_camera=policy_camera,
+        num_beads=num_beads,
+        max_episode_steps=max_episode_steps,
+        render_mode="rgb_array",
+        terminate_on_failure=terminate_on_failure,
+    )
+    episodes = SeededEpisodes(env, seed, layout_seed, first_episode)
+    wrapped = GymWrapper(episodes, from_pixels=False, pixels_only=False)
+    spec = {
+        "beads_in_target": Unbounded(shape=(), dtype=torch.float32),
+        "task_state": Unbounded(shape=(TASK_STATE_WIDTH,), dtype=torch.float32),
+    }
+    return wrapped.set_info_dict_reader(default_info_dict_reader(list(spec), spec=spec))
+
+
+def make_pour_env(
+    embedding: ATNetEmbedding,
+    target: AlignmentTarget,
+    *,
+    image_size: int,
+    policy_camera: str,
+    num_beads: int,
+    max_episode_steps: int,
+    layout_seed: int | None,
+    seed: int | None = None,
+    first_episode: int = 0,
+    time_feature: bool = True,
+    terminate_on_failure: bool = False,
+    num_workers: int = 1,
+    reward_scale: float = 1.0,
+    reward_window: int = 0,
+    reward_normalize: bool = False,
+) -> TransformedEnv:
+    """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
+
+    Args:
+        embedding (ATNetEmbedding): the embedding transform; one instance per env (a transform
+            belongs to one env), several may share one network.
+        target (AlignmentTarget): what the reward compares (the entry and the expert's
+            trajectory of it, :func:`atnet_rl.agents.alignment_target`).
+        image_size, policy_camera, num_beads, max_episode_steps, layout_seed,
+            terminate_on_failure: see :func:`make_base_env`.
+        seed (int, optional): seed of episode 0 (:class:`SeededEpisodes`); worker ``i`` of a
+            ParallelEnv starts at ``seed + i * WORKER_SEED_STRIDE``.
+        first_episode (int): the index of each worker's first episode (resume).
+        time_feature (bool): put ``t / max_episode_steps`` in the state. Defaults to ``True``;
+            ``False`` is the paper's state exactly.
+        num_workers (int): ``1``: the env in this process; ``n > 1``: a
+            :class:`~torchrl.envs.ParallelEnv` of ``n`` worker processes (batch size ``[n]``)
+            with every transform in this process.
+        reward_scale, reward_window, reward_normalize: ``scale``, ``window``, ``normalize`` of
+            :class:`ExpertAlignmentReward`.
+
+    Raises:
+        ValueError: the embedding network's image size is not the camera's ``image_size``.
+    """
+    if embedding.image_size != image_size:
+        raise ValueError(
+            f"the embedding network takes {embedding.image_size} px images but the env camera "
+            f"renders {image_size} px (env.image_size); train or pick an embedding for "
+            f"{image_size} px, or set env.image_size={embedding.image_size}"
+        )
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    make = functools.partial(
+        make_base_env,
+        image_size=image_size,
+        policy_camera=policy_camera,
+        num_beads=num_beads,
+        max_episode_steps=max_episode_steps,
+        layout_seed=layout_seed,
+        terminate_on_failure=terminate_on_failure,
+        first_episode=first_episode,
+    )
+    seeds = [None if seed is None else seed + i * WORKER_SEED_STRIDE for i in range(num_workers)]
+    if num_workers == 1:
+        base = make(seed=seeds[0])
+    else:
+        base = ParallelEnv(num_workers, make, create_env_kwargs=[{"seed": s} for s in seeds])
+    transforms = Compose(
+        InitTracker(),
+        StepCounter(max_episode_steps),
+        embedding,
+        *([TimeFeature(max_episode_steps, out_key=TIME_KEY)] if time_feature else []),
+        ExpertAlignmentReward(
+            target.trajectory,
+            in_key=target.key,
+            scale=reward_scale,
+            window=reward_window,
+            normalize=reward_normalize,
+            weights=target.weights,
+        ),
+        CatTensors(list(state_keys(time_feature)), out_key="observation", del_keys=False),
+        RewardSum(),
+    )
+    return TransformedEnv(base, transforms)

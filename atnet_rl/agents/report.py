@@ -1,0 +1,170 @@
+"""What a DDPG run leaves for a person: eval.json, curves (PNG), the video, throughput, the report.
+
+- ``eval.json``: the final evaluation (:meth:`EvaluationResult.summary`) plus the run's facts and
+  every evaluation during training.
+- ``evaluations.csv`` and ``eval_curve.png``: success rate and mean beads in the target of each
+  evaluation during training, against frames.
+- ``reward_curve.png``: the paper's Fig. 5 (accumulated reward per training episode).
+- ``throughput.json``: env frames per second (collection alone, and with learning) and the wall
+  time of collection, learning and evaluation.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from atnet_rl import viz
+from atnet_rl.agents.ddpg import Progress
+from atnet_rl.agents.expert_video import ExpertVideo
+from atnet_rl.agents.policy_evaluation import write_side_by_side_video
+from atnet_rl.agents.throughput import StageTimer, format_seconds
+from atnet_rl.files import atomic_open, atomic_path, write_json
+
+EVALUATION_COLUMNS = ("frames", "mean_return", "mean_beads_in_target", "success_rate",
+                      "mean_joint_distance")
+
+
+def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
+    """Frames per second and where the DDPG time went (seconds, over all resumes)."""
+    s = timer.seconds
+    collect, learning = s.get("collect", 0.0), s.get("learning", 0.0)
+    return {
+        "frames": frames,
+        "collect_s": collect,
+        "learning_s": learning,
+        "eval_s": s.get("eval", 0.0),
+        "env_frames_per_second": frames / collect if collect else 0.0,
+        "frames_per_second_with_learning": frames / (collect + learning) if collect else 0.0,
+    }
+
+
+def evaluation_curve_figure(
+    curves: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path, title: str | None = None
+) -> Path:
+    """Success rate (solid) and mean beads in the target (dashed) of each evaluation vs frames."""
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    for i, (name, rows) in enumerate(curves.items()):
+        frames = [r["frames"] for r in rows]
+        ax.plot(frames, [r["success_rate"] for r in rows], color=f"C{i}", marker=".",
+                label=f"{name}: success rate")
+        ax.plot(frames, [r["mean_beads_in_target"] for r in rows], color=f"C{i}",
+                linestyle="--", label=f"{name}: mean beads in target")
+    ax.axhline(0.8, color="grey", linestyle=":", linewidth=1.0, label="target: 8 of 10")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("training frames")
+    ax.set_ylabel("fraction")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    FigureCanvasAgg(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, bbox_inches="tight")
+    return Path(path)
+
+
+def write_run_outputs(
+    run_dir: Path,
+    summary: dict[str, Any],
+    progress: Progress,
+    timer: StageTimer,
+    frames: np.ndarray | None,
+    expert: ExpertVideo,
+    reward_window: int,
+    video_fps: float,
+) -> dict[str, Path | dict[str, float]]:
+    """Writes every output of one run (see the module docstring); returns their paths."""
+    label = f"{summary['architecture']} / {summary['reward_source']} reward"
+    outputs: dict[str, Any] = {
+        "run_dir": run_dir, "eval": write_json(run_dir / "eval.json", summary, default=str)}
+    outputs["metrics"] = run_dir / "metrics.csv"
+    outputs["checkpoint"] = run_dir / "checkpoint.pt"
+    if progress.evaluations:
+        with atomic_open(run_dir / "evaluations.csv", newline="") as file:
+            writer = csv.DictWriter(file, EVALUATION_COLUMNS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(progress.evaluations)
+        outputs["evaluations"] = run_dir / "evaluations.csv"
+        outputs["eval_curve"] = evaluation_curve_figure(
+            {label: progress.evaluations}, run_dir / "eval_curve.png",
+            title="DDPG on the pour world: deterministic evaluations during training")
+    rewards = [e["reward"] for e in progress.episodes]
+    if rewards:
+        outputs["reward_curve"] = viz.reward_curve_figure(
+            {label: rewards}, run_dir / "reward_curve.png", window=reward_window,
+            title=f"DDPG on the pour world ({label})")
+    if frames is not None:
+        outputs["video"] = write_side_by_side_video(
+            frames, expert.frames, run_dir / "eval_side_by_side.mp4", fps=video_fps)
+    outputs["throughput"] = throughput(timer, progress.frames)
+    write_json(run_dir / "throughput.json", outputs["throughput"])
+    return outputs
+
+
+def write_comparison(base: Path, runs: dict[str, dict[str, Any]], window: int) -> dict[str, Path]:
+    """Both reward curves (Fig. 5) and both evaluation curves on one figure each, both eval.json
+    side by side (markdown and JSON)."""
+    table = {r["summary"]["architecture"]: r["summary"] for r in runs.values()}
+    curves = {name: [e["reward"] for e in r["episodes"]]
+              for name, r in zip(table, runs.values(), strict=True)}
+    figure = viz.reward_curve_figure(
+        {k: v for k, v in curves.items() if v}, base / "reward_curves.png", window=window,
+        title="DDPG accumulated reward: AT-Net vs TCN (same seed, budget, expert video)")
+    evaluations = {k: s["evaluations"] for k, s in table.items() if s["evaluations"]}
+    outputs = {"figure": figure}
+    if evaluations:
+        outputs["eval_figure"] = evaluation_curve_figure(
+            evaluations, base / "eval_curves.png", title="Deterministic evaluations: AT-Net vs TCN")
+    outputs["json"] = write_json(base / "comparison.json", table, default=str)
+    rows = [
+        ("success rate (>= threshold)", "success_rate", "{:.2f}"),
+        ("mean beads in target", "mean_beads_in_target", "{:.3f}"),
+        ("mean return", "mean_return", "{:.3f}"),
+        ("mean joint distance to expert (rad)", "mean_joint_distance", "{:.3f}"),
+        ("training frames", "frames", "{}"),
+    ]
+    names = list(table)
+    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for text, key, fmt in rows:
+        cells = ["n/a" if table[n][key] is None else fmt.format(table[n][key]) for n in names]
+        lines.append(f"| {text} | " + " | ".join(cells) + " |")
+    last = [f"{np.mean(curves[n][-window:]):.3f}" if curves[n] else "n/a" for n in names]
+    lines.append("| last moving-average train reward | " + " | ".join(last) + " |")
+    with atomic_open(base / "comparison.md") as file:
+        file.write("\n".join(lines) + "\n")
+    outputs["markdown"] = base / "comparison.md"
+    return outputs
+
+
+def print_report(result: dict[str, Any]) -> None:
+    """Where the results are, the numbers, and where the time went."""
+    print("\n== ddpg_pour ==")
+    for stage, seconds in result["stages"].items():
+        print(f"  stage {stage:<18} {format_seconds(seconds)}")
+    print(f"  total               {format_seconds(result['wall_time_s'])}")
+    for run in result["runs"].values():
+        s, t = run["summary"], run["throughput"]
+        print(f"\n[{s['architecture']}, reward.source={s['reward_source']}] {run['run_dir']}")
+        print(f"  final eval ({s['episodes']} episodes, {s['actor']} actor): success rate "
+              f"{s['success_rate']:.2f}, beads in target {s['mean_beads_in_target']:.2f}, "
+              f"mean return {s['mean_return']:.3f}, joint distance {s['mean_joint_distance']}")
+        print(f"  throughput: {t['env_frames_per_second']:.1f} env frames/s "
+              f"({t['frames_per_second_with_learning']:.1f} with learning); collection "
+              f"{format_seconds(t['collect_s'])}, learning {format_seconds(t['learning_s'])}, "
+              f"evaluation {format_seconds(t['eval_s'])}")
+        for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint"):
+            if key in run:
+                print(f"  {key:<13} {run[key]}")
+    if "comparison" in result:
+        print("\ncomparison: " + ", ".join(str(p) for p in result["comparison"].values()))
+    peak = result["peak_memory"]
+    print(f"\npeak memory: {peak['self'] / 2**30:.2f} GiB (this process), "
+          f"{peak['largest_child'] / 2**30:.2f} GiB (largest child process)")

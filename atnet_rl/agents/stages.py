@@ -1,0 +1,173 @@
+"""The DDPG recipe's stages before learning: input checks, demos, the expert video, the embedding.
+
+Each stage is reused when its output is already on disk: the demo dataset (``envs.make_dataset``
+keeps what is there), the recorded expert demo, the trained embedding checkpoint. Every check of
+user input runs in :func:`check_inputs`, before any demo is recorded or any network trained.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
+from atnet_rl.agents.reward_sources import check_reward_source
+from atnet_rl.config import ConfigError
+from atnet_rl.nets import EmbeddingNet, load_embedding_net
+
+ARCHITECTURES = {"atnet": "ATNet", "tcn": "TCN"}  # config name -> EmbeddingNet.architecture
+LABELS = {"atnet": "AT-Net", "tcn": "TCN"}
+
+
+class EmbeddingMismatchError(ValueError):
+    """The embedding checkpoint does not fit the env (image size) or the asked architecture."""
+
+
+def architecture_name(net: EmbeddingNet) -> str:
+    """The config name (``atnet`` / ``tcn``) of ``net``'s architecture."""
+    return next(k for k, v in ARCHITECTURES.items() if v == net.architecture)
+
+
+def check_embedding(net: EmbeddingNet, architecture: str, image_size: int, source: str) -> None:
+    """Raises :class:`EmbeddingMismatchError` unless ``net`` is ``architecture`` at that size."""
+    if net.architecture != ARCHITECTURES[architecture]:
+        raise EmbeddingMismatchError(
+            f"{source} holds a {net.architecture} embedding, expected "
+            f"{ARCHITECTURES[architecture]} (embedding.architecture={architecture})"
+        )
+    if net.image_size != image_size:
+        raise EmbeddingMismatchError(
+            f"{source} was trained on {net.image_size} px images but the env camera renders "
+            f"{image_size} px (env.image_size={image_size}); use a checkpoint trained at "
+            f"{image_size} px or set env.image_size={net.image_size}"
+        )
+
+
+def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo | None:
+    """Every user input that can be wrong, checked before demos, training or anything else.
+
+    Returns:
+        The user's expert video when ``expert.video`` is set (read and checked), else None.
+    """
+    import envs
+
+    for name in architectures:
+        if name not in ARCHITECTURES:
+            raise ConfigError(
+                f"embedding.architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}"
+            )
+    if not isinstance(cfg.state.time_feature, bool):
+        raise ConfigError(
+            f"state.time_feature must be true or false, got {cfg.state.time_feature!r}"
+        )
+    try:
+        check_reward_source(cfg.reward.source, user_video=cfg.expert.video is not None)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if cfg.env.policy_camera not in envs.SEEN_CAMERAS:
+        raise ConfigError(
+            f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
+            f"expected one of {envs.SEEN_CAMERAS} (the paper's expert is seen in training)"
+        )
+    if cfg.env.layout not in ("expert", "random"):
+        raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
+    if cfg.env.layout == "expert" and cfg.expert.video is not None:
+        raise ConfigError(
+            "env.layout=expert starts every episode in the scene of the recorded expert; with "
+            "your own expert.video the scene is unknown: set env.layout=random"
+        )
+    if cfg.collector.frames_per_batch % cfg.collector.num_workers:
+        raise ConfigError(
+            f"collector.frames_per_batch={cfg.collector.frames_per_batch} must be a multiple of "
+            f"collector.num_workers={cfg.collector.num_workers}"
+        )
+    for name in architectures:
+        path = cfg.embedding.checkpoints[name]
+        if path is not None:
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"embedding.checkpoints.{name}={path} does not exist")
+            check_embedding(load_embedding_net(path), name, cfg.env.image_size, str(path))
+    if cfg.expert.video is None:
+        return None
+    return load_expert_video(cfg.expert.video, cfg.env.max_episode_steps)
+
+
+def ensure_demos(cfg: DictConfig) -> Path:
+    """The embedding's demo dataset, as long as the agent's episodes and with as many beads."""
+    import envs
+    from envs.recording import DatasetPreset
+
+    preset = cfg.demos.preset
+    if preset is None:
+        preset = DatasetPreset(**{k: int(v) for k, v in cfg.demos.counts.items()})
+    return Path(envs.make_dataset(
+        cfg.demos.root, preset=preset, seed=cfg.seed, image_size=cfg.env.image_size,
+        workers=cfg.demos.workers, num_beads=cfg.env.num_beads,
+        max_episode_steps=cfg.env.max_episode_steps,
+    ))
+
+
+def dataset_seeds(root: Path) -> set[int]:
+    """The reset seeds of every demo of the dataset (from their meta.json)."""
+    seeds = set()
+    for meta in root.glob("*/*/meta.json"):
+        seed = json.loads(meta.read_text()).get("seed")
+        if seed is not None:
+            seeds.add(int(seed))
+    return seeds
+
+
+def ensure_expert(cfg: DictConfig, dataset: Path, user_video: ExpertVideo | None) -> ExpertVideo:
+    """The expert video: the user's, or one recorded from the policy camera with a seed that no
+    demo of the embedding's dataset uses (the embedding never trained on it)."""
+    steps, size = cfg.env.max_episode_steps, cfg.env.image_size
+    if user_video is not None:
+        return load_expert_video(user_video.source, steps, image_size=size)
+    seed = cfg.expert.seed
+    if seed in dataset_seeds(dataset):
+        raise ConfigError(
+            f"expert.seed={seed} is the seed of a demo in {dataset}: the expert video must be one "
+            "the embedding never trained on; pick another expert.seed"
+        )
+    failure = cfg.expert.failure
+    name = f"seed{seed}_{cfg.env.policy_camera}_{size}px_{steps}steps_{failure or 'success'}"
+    directory = Path(cfg.run.root) / "experts" / name
+    meta = directory / "meta.json"
+    if meta.is_file() and "task_state" not in json.loads(meta.read_text()):
+        shutil.rmtree(directory)  # recorded before the task state was kept: record it again
+    if not meta.is_file():
+        record_expert_demo(directory, seed, cfg.env.policy_camera, size, cfg.env.num_beads,
+                           steps, failure=failure)
+    return load_expert_video(directory, steps, image_size=size)
+
+
+def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path, config_dir: Path) -> Path:
+    """The embedding checkpoint: the given one, or trained here (and reused when present)."""
+    from atnet_rl.train import load_embedding_config, train_embedding
+
+    given = cfg.embedding.checkpoints[architecture]
+    if given is not None:
+        return Path(given)
+    size = cfg.env.image_size
+    overrides = [
+        f"seed={cfg.seed}",
+        f"run.root={cfg.embedding.output_root}",
+        f"run.name=ddpg_pour_{architecture}_{size}px_seed{cfg.seed}",
+        f"data.root={dataset}",
+        f"embedding.image_size={size}",
+        f"train.max_iterations={cfg.embedding.iterations}",
+        f"train.eval_every={cfg.embedding.eval_every}",
+        f"train.num_threads={cfg.num_threads}",
+        f"logger.wandb={cfg.logger.use_wandb}",
+        *(["preset=paper"] if cfg.embedding.paper_preset else []),
+        *([f"embedding.pretrained={cfg.embedding.pretrained}"] if cfg.embedding.pretrained else []),
+        *cfg.embedding.overrides,
+    ]
+    result = train_embedding(load_embedding_config(config_dir, architecture, overrides))
+    check_embedding(load_embedding_net(result.best_checkpoint), architecture, size,
+                    str(result.best_checkpoint))
+    return Path(result.best_checkpoint)
