@@ -18,7 +18,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import resource
 import statistics
 import time
 from collections.abc import Callable
@@ -29,6 +28,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import PrioritizedSampler
 from tqdm import tqdm
 
+from atnet_rl.memory import peak_memory_bytes
 from atnet_rl.replay import make_replay_buffer
 
 OBS_DIM, ACT_DIM = 44, 6
@@ -151,7 +151,7 @@ def main() -> None:
           f"into each batch of ours: {ours.sampler.newest_index.tolist()}")
     compare("buffer", buffer_round, buffers, args)
     compare("sampler only", sampler_round, buffers, args)
-    max_rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    max_rss_gb = peak_memory_bytes()["self"] / 2**30
     print(f"\npeak resident memory: {max_rss_gb:.2f} GB")
 
 
