@@ -4,7 +4,7 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import envs
@@ -265,8 +265,7 @@ def test_buckets():
 )
 def test_to_frame_inverts_the_pose(x_axis, z_axis, point):
     x, z = np.array(x_axis), np.array(z_axis)
-    if np.linalg.norm(z) < 0.1 or np.linalg.norm(np.cross(x, z)) < 0.1 * np.linalg.norm(z):
-        return
+    assume(np.linalg.norm(z) >= 0.1 and np.linalg.norm(np.cross(x, z)) >= 0.1 * np.linalg.norm(z))
     q = quaternion_from_axes(x, z)
     assert np.linalg.norm(q) == pytest.approx(1.0)
     origin = np.array([0.1, -0.2, 0.3])

@@ -2,7 +2,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from atnet_rl.losses import npairs_loss, single_view_tcn_loss, triplet_semihard_loss
@@ -135,8 +135,7 @@ def test_triplet_matches_the_loop_reference(n, d, num_labels, seed):
     labels = labels[torch.randperm(n, generator=g)]
     same = labels[:, None] == labels[None]
     positive = same & ~torch.eye(n, dtype=torch.bool)
-    if not positive.any():
-        return
+    assume(positive.any())
     expected = brute_semihard(x, positive, ~same, 0.2)
     assert triplet_semihard_loss(x, labels).item() == pytest.approx(expected, rel=1e-9, abs=1e-12)
 
@@ -175,8 +174,7 @@ def test_single_view_windows_and_anchors_without_negatives():
 @given(st.integers(8, 40), st.integers(1, 3), st.integers(0, 4), st.integers(0, 2**31 - 1))
 def test_single_view_matches_the_loop_reference(t, pos, extra, seed):
     neg = pos + 1 + extra
-    if t <= neg + 1:
-        return
+    assume(t > neg + 1)
     g = torch.Generator().manual_seed(seed)
     x = torch.randn(t, 3, generator=g, dtype=torch.float64)
     gap = (torch.arange(t)[:, None] - torch.arange(t)[None]).abs()

@@ -4,7 +4,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from atnet_rl import metrics
@@ -256,8 +256,7 @@ def test_classification_matches_a_loop(sequences, frames, seed):
     ids = torch.arange(sequences).repeat_interleave(frames)[torch.randperm(n, generator=g)]
     y = torch.randint(-1, 3, (n,), generator=g)
     pooled = [i for i in range(n) if y[i] >= 0]
-    if len({ids[i].item() for i in pooled}) < 2:
-        return
+    assume(len({ids[i].item() for i in pooled}) >= 2)
     hits: dict[int, list[bool]] = {}
     for i in pooled:
         others = [j for j in pooled if ids[j] != ids[i]]
@@ -311,8 +310,7 @@ def test_kendall_is_tau_b_of_the_matches(matched, stride):
     matched = [min(m, t - 1) for m in matched]
     candidates, queries = column(list(range(t))), column(matched)
     kept = list(range(0, t, stride))
-    if len(kept) < 2:
-        return
+    assume(len(kept) >= 2)
     # With a stride, the kept query frames match among the kept candidate frames (ties: first).
     matches = [min(range(len(kept)), key=lambda j, m=matched[i]: (abs(kept[j] - m), j))
                for i in kept]
