@@ -20,11 +20,13 @@ import torch
 import torch.multiprocessing as mp
 
 from atnet_rl.config import ConfigError
-from atnet_rl.data import write_demo
+from atnet_rl.data import MultiViewVideos, frames_to_tensor, write_demo
 from atnet_rl.evaluation import evaluate_checkpoints, iterations_to_reach
+from atnet_rl.metrics import alignment_error, classification_error, kendall_tau
 from atnet_rl.nets import ATNet, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.train import compare_embeddings, load_embedding_config, train_embedding
+from atnet_rl.train_state import TrainState
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO / "recipes" / "configs" / "embedding"
@@ -175,6 +177,46 @@ def test_resume_with_another_architecture_is_refused_before_training(dataset, tr
     assert not recorder.losses
 
 
+def test_early_stopping_counts_validations_without_an_improvement_over_min_delta():
+    state = TrainState()
+    errors = [0.50, 0.45, 0.44, 0.30, 0.29, 0.31]
+    improved = [state.record_validation(10 * (k + 1), e, loss=1.0, train_time_s=float(k),
+                                        patience=3, min_delta=0.02) for k, e in enumerate(errors)]
+    # 0.44 and 0.29 improve by 0.01 only (not more than min_delta); 0.31 is worse.
+    assert improved == [True, True, False, True, False, False]
+    assert (state.best_step, state.best_val_error, state.evals_since_best) == (40, 0.30, 2)
+    assert not state.stopped_early
+    state.record_validation(70, 0.285, loss=1.0, train_time_s=6.0, patience=3, min_delta=0.02)
+    assert state.stopped_early and state.best_step == 40 and state.step == 70
+    never = TrainState()
+    for k in range(5):
+        never.record_validation(k + 1, 0.5, loss=1.0, train_time_s=0.0, patience=0, min_delta=0.0)
+    assert not never.stopped_early and never.evals_since_best == 4
+
+
+def test_early_stop_ends_the_run_and_best_pt_holds_the_best_validation(dataset, tmp_path):
+    weights: dict[int, dict[str, torch.Tensor]] = {}
+
+    def keep(step: int, loss: float, net) -> None:
+        weights[step] = {k: v.detach().clone() for k, v in net.state_dict().items()}
+
+    # min_delta=1: no error in [0, 1] improves on the first by more than 1, so with patience 2
+    # the validations at 8 and 12 stop the run at 12 of 40 steps, and best.pt is step 4's net.
+    cfg = tiny_config(dataset, tmp_path, "train.max_iterations=40", "train.patience=2",
+                      "train.min_delta=1.0")
+    result = train_embedding(cfg, callback=keep)
+    assert result.stopped_early and result.step == 12 and max(weights) == 12
+    assert result.best_step == 4 and [h["step"] for h in result.history] == [4, 8, 12]
+    assert result.best_val_error == result.history[0]["val_alignment_error"]
+    best, last = read_checkpoint(result.best_checkpoint), read_checkpoint(result.last_checkpoint)
+    assert best["step"] == 4 and last["step"] == 12 and last["stopped_early"]
+    for key, value in best["state_dict"].items():
+        assert torch.equal(value, weights[4][key]), key
+        assert torch.equal(last["state_dict"][key], weights[12][key]), key
+    again = train_embedding(cfg, callback=keep)  # an early-stopped run is finished: reused
+    assert again.reused and again.step == 12
+
+
 def test_bad_data_and_config_raise_before_training(tmp_path):
     (tmp_path / "empty" / "train").mkdir(parents=True)
     (tmp_path / "empty" / "val").mkdir(parents=True)
@@ -201,6 +243,13 @@ def test_variants_and_presets_layer_over_the_base():
     assert list(load_embedding_config(CONFIG_DIR, "att13").embedding.levels) == [1, 3]
 
 
+@torch.no_grad()
+def embed_split(net, root: Path, split: str) -> list[list[torch.Tensor]]:
+    """Every view of every sequence of ``split`` through ``net`` in one batch per view."""
+    videos = MultiViewVideos(root, split=split, image_size=SIZE)
+    return [[net(frames_to_tensor(view)) for view in videos.views(i)] for i in range(len(videos))]
+
+
 def test_evaluation_writes_tables_and_figures(dataset, trained, tmp_path):
     result, _, _ = trained
     out = tmp_path / "eval"
@@ -210,10 +259,21 @@ def test_evaluation_writes_tables_and_figures(dataset, trained, tmp_path):
     (row,) = rows
     assert row["network"] == "atnet" and row["iterations"] == result.best_step
     assert row["parameters"] == result.trainable_parameters
-    for key in ("alignment_error_seen", "alignment_error_unseen", "classification_error"):
-        assert 0.0 <= row[key] <= 1.0
+    net = load_embedding_net(result.best_checkpoint).eval()
+    seen, unseen = (embed_split(net, dataset, split) for split in ("test", "test_unseen"))
+    assert row["alignment_error_seen"] == pytest.approx(alignment_error(seen), abs=1e-12)
+    assert row["alignment_error_unseen"] == pytest.approx(alignment_error(unseen), abs=1e-12)
+    assert row["kendall_tau_seen"] == pytest.approx(kendall_tau(seen), abs=1e-12)
     per_attribute = row["classification_error_per_attribute"]
     assert sorted(per_attribute) == ["contact", "phase"]  # fullness is not scored
+    frames = torch.cat([view for views in seen for view in views])
+    ids = torch.arange(len(seen)).repeat_interleave(2 * FRAMES)
+    labels = {a: torch.tensor([3 * t // FRAMES if a == "phase" else int(t >= FRAMES // 2)
+                               for _ in range(2 * len(seen)) for t in range(FRAMES)])
+              for a in ("contact", "phase")}
+    expected = classification_error(frames, labels, ids)
+    for attribute in ("contact", "phase"):
+        assert per_attribute[attribute] == pytest.approx(float(expected[attribute]), abs=1e-12)
     assert row["classification_error"] == pytest.approx(np.mean(list(per_attribute.values())))
     assert json.loads((out / "table.json").read_text()) == rows
     table = (out / "table.md").read_text()
@@ -253,10 +313,15 @@ def test_compare_trains_both_nets_and_writes_the_comparison(dataset, tmp_path):
         "eval.figure_frames=3",
     ])
     assert [r["network"] for r in result.rows] == ["atnet", "tcn"]
-    tcn = result.rows[1]
-    assert tcn["iterations_to_reference"] == tcn["best_step"]
-    assert result.target == tcn["best_val_error"]
     out = tmp_path / "default"
+    histories = {v: read_checkpoint(out / v / "last.pt")["history"] for v in ("atnet", "tcn")}
+    assert result.target == min(h["val_alignment_error"] for h in histories["tcn"])
+    for row in result.rows:
+        reached = [h["step"] for h in histories[row["network"]]
+                   if h["val_alignment_error"] <= result.target]
+        assert row["iterations_to_reference"] == (reached[0] if reached else None)
+        cell = "not reached" if not reached else str(reached[0])
+        assert f"| {row['network']} | {cell} |" in result.markdown
     for name in ("comparison.md", "comparison.json", "table.md", "table.json",
                  "validation_curves.png", "atnet_attention.png", "tcn_alignment.png"):
         assert (out / name).is_file(), name
