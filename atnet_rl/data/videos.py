@@ -15,6 +15,9 @@ verifies its count; a mismatch warns and the decoded count wins, so :meth:`Multi
 can change once a view is decoded. :meth:`MultiViewVideos.views` decodes all views of a sequence
 first and so always returns views of equal length.
 
+Decoding is :func:`atnet_rl.data.video_decode.decode_video`, the path the expert video and the
+expert reward take too: each frame is squared (``crop``) and resized as it is read.
+
 Examples:
     >>> ds = MultiViewVideos("runs/ddpg_pour/default/demos", split="train")  # doctest: +SKIP
     >>> ds.frames(0, view=1).shape  # doctest: +SKIP
@@ -27,7 +30,6 @@ import os
 import re
 import warnings
 from collections import OrderedDict
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -38,12 +40,15 @@ import torch
 
 from atnet_rl.data.demo_format import LABELS_FILE, META_FILE, read_labels, read_meta
 
+# The decoding path every video that reaches an embedding shares; re-exported from here too.
+from atnet_rl.data.video_decode import CropMode, decode_video, read_video, square_frame
+
+__all__ = ["CropMode", "FrameCache", "MultiViewVideos", "frames_to_tensor", "read_video",
+           "square_frame"]
+
 _VIDEO_EXT = r"(?:mp4|mov|avi|mkv)"
 _DIR_VIEW = re.compile(rf"view(\d+)\.{_VIDEO_EXT}", re.IGNORECASE)
 _FLAT_VIEW = re.compile(rf"(.+)_view(\d+)\.{_VIDEO_EXT}", re.IGNORECASE)
-
-CropMode = Literal["center", "pad", "stretch"]
-
 
 def frames_to_tensor(frames: torch.Tensor | np.ndarray) -> torch.Tensor:
     """uint8 images ``[..., H, W, 3]`` -> float32 ``[..., 3, H, W]`` in [0, 1].
@@ -58,75 +63,6 @@ def frames_to_tensor(frames: torch.Tensor | np.ndarray) -> torch.Tensor:
             f"expected uint8 images [..., H, W, 3], got {frames.dtype} {tuple(frames.shape)}"
         )
     return frames.movedim(-1, -3).float().div_(255.0)
-
-
-def square_frame(
-    frame: np.ndarray, image_size: int, crop: CropMode = "center", side_pad: int = 200
-) -> np.ndarray:
-    """Make one ``[H, W, 3]`` frame square and resize it to ``image_size``.
-
-    ``crop="center"`` is the TCN evaluation preprocessing (REFERENCE 2): pad ``side_pad`` black
-    pixels left and right, crop the centred square of side ``min(H, W + 2 * side_pad)``, resize.
-    For landscape video the padding never reaches the crop, so it is a plain centre crop.
-    ``"pad"`` pads the short side to a square (keeps all content); ``"stretch"`` just resizes.
-    Square frames come out the same in every mode. Downscaling uses area interpolation.
-    """
-    height, width = frame.shape[:2]
-    if crop == "center":
-        side = min(height, width + 2 * side_pad)
-        if side > width:  # the crop reaches into the padding (portrait video)
-            frame = cv2.copyMakeBorder(frame, 0, 0, side_pad, side_pad, cv2.BORDER_CONSTANT)
-            width += 2 * side_pad
-        top, left = (height - side) // 2, (width - side) // 2
-        frame = frame[top : top + side, left : left + side]
-    elif crop == "pad":
-        side = max(height, width)
-        top, left = (side - height) // 2, (side - width) // 2
-        frame = cv2.copyMakeBorder(
-            frame, top, side - height - top, left, side - width - left, cv2.BORDER_CONSTANT
-        )
-    elif crop != "stretch":
-        raise ValueError(f"crop must be 'center', 'pad' or 'stretch', got {crop!r}")
-    if frame.shape[0] == image_size and frame.shape[1] == image_size:
-        return frame
-    shrink = frame.shape[0] > image_size
-    interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    return cv2.resize(frame, (image_size, image_size), interpolation=interpolation)
-
-
-def read_video(
-    path: str | os.PathLike, transform: Callable[[np.ndarray], np.ndarray] | None = None
-) -> np.ndarray:
-    """Every frame of a video file as ``uint8 [T, H, W, 3]`` RGB (decoded with OpenCV).
-
-    Args:
-        path: the video file.
-        transform: applied to each RGB frame as it is decoded (e.g. crop and resize), so a long
-            full-resolution video is never held in memory whole.
-
-    Raises:
-        FileNotFoundError: ``path`` does not exist.
-        ValueError: OpenCV cannot open it, or no frame decodes; the message names the file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: video does not exist")
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise ValueError(f"{path}: OpenCV cannot open this video (corrupt or truncated?)")
-    frames: list[np.ndarray] = []
-    try:
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-            frames.append(rgb if transform is None else transform(rgb))
-    finally:
-        cap.release()
-    if not frames:
-        raise ValueError(f"{path}: no frame could be decoded (empty or corrupt video?)")
-    return np.stack(frames)
 
 
 def _frame_count(path: Path) -> int:
@@ -430,9 +366,7 @@ class MultiViewVideos:
 
     def _decode(self, sequence: _Sequence, view: int) -> torch.Tensor:
         path = sequence.paths[view]
-        frames = read_video(
-            path, transform=lambda rgb: square_frame(rgb, self.image_size, self.crop, self.side_pad)
-        )
+        frames, _ = decode_video(path, self.image_size, self.crop, self.side_pad)
         expected = sequence.counts[view]
         if len(frames) != expected:
             warnings.warn(
