@@ -1,6 +1,6 @@
 """Per-frame task labels of the pour world, computed from the simulator state.
 
-They follow the attributes of the real Multi-view Pouring dataset (REFERENCE.md 4), as ints:
+They follow the attributes of the real Multi-view Pouring dataset (docs/design.md), as ints:
 
 ============================  =====================================================================
 ``within_distance`` {0, 1}    the source cup's middle is within ``POUR_DISTANCE`` (horizontally) of

@@ -1,7 +1,7 @@
 """TCN's training augmentation, batched in torch: random zoom, brightness, saturation.
 
 Each image of a batch draws its own parameters from a ``torch.Generator``, so the same generator
-state gives the same output. The steps, in order (REFERENCE 2):
+state gives the same output. The steps, in order (the TCN reference's):
 
 * **zoom**: with probability 1/2 zoom in by ``z ~ U(1, zoom[1])``, else zoom out by
   ``z ~ U(zoom[0], 1)``. The output shows a square window of side ``1/z`` of the image (in units of

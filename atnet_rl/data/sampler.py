@@ -4,11 +4,11 @@ Batch ``step`` is drawn from a ``torch.Generator`` seeded with ``(seed, step)`` 
 does not depend on the ones before it: iterating twice gives the same stream, and a resumed run
 continues with :meth:`TimeContrastiveSampler.iterate` from its step.
 
-One batch (REFERENCE 2): ``S`` distinct sequences; in each, a window of ``window`` consecutive
-frames at a uniformly random start, and ``K`` distinct time steps in it; per pair an anchor view
-at random and a positive view drawn from the other views. Labels are ``0 .. N-1`` (N = S*K), so
-they are unique across the whole batch. With ``augment`` each of the 2N images is augmented on its
-own (:class:`atnet_rl.data.augment.TCNAugmentation`).
+One batch (the TCN reference's, see docs/design.md): ``S`` distinct sequences; in each, a window
+of ``window`` consecutive frames at a uniformly random start, and ``K`` distinct time steps in it;
+per pair an anchor view at random and a positive view drawn from the other views. Labels are
+``0 .. N-1`` (N = S*K), so they are unique across the whole batch. With ``augment`` each of the
+2N images is augmented on its own (:class:`atnet_rl.data.augment.TCNAugmentation`).
 
 Examples:
     >>> ds = MultiViewVideos("runs/demos", split="train")  # doctest: +SKIP
