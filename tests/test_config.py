@@ -60,3 +60,31 @@ def test_save_round_trip(path, tmp_path):
     save_config(cfg, tmp_path / "out" / "config.yaml")
     again = load_config(tmp_path / "out" / "config.yaml")
     assert again == cfg
+
+
+def test_extends_layers_and_preset_in_their_order(tmp_path, path):
+    (tmp_path / "compare.yaml").write_text(
+        "extends: job.yaml\ncompare:\n  runs: 2\nloss:\n  gamma: 0.5\n")
+    (tmp_path / "tcn.yaml").write_text("env:\n  image_size: 32\nloss:\n  gamma: 0.7\n")
+    cfg = load_config(tmp_path / "compare.yaml", ["seed=4", "preset=paper"], layers=["tcn"])
+    # base < job file < preset < layer < override
+    assert (cfg.seed, cfg.compare.runs, cfg.env.image_size, cfg.loss.gamma) == (4, 2, 32, 0.7)
+    assert "presets" not in cfg and "extends" not in cfg
+    assert load_config(tmp_path / "compare.yaml").loss.gamma == 0.5
+    assert load_config(tmp_path / "compare.yaml", ["preset=paper"]).loss.gamma == 0.9
+
+
+def test_a_layer_cannot_add_keys_and_an_unknown_layer_lists_the_files(tmp_path, path):
+    (tmp_path / "typo.yaml").write_text("env:\n  image_sise: 32\n")
+    with pytest.raises(ConfigError, match=r"'env.image_sise' \(layer file .*typo.yaml\).*"
+                                          r"'env.image_size'"):
+        load_config(path, layers=["typo"])
+    with pytest.raises(ConfigError, match=r"no config 'tcn'.*available: \['typo'\]"):
+        load_config(path, layers=["tcn"])
+
+
+def test_a_file_that_extends_itself_is_refused(tmp_path):
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\nx: 1\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\ny: 2\n")
+    with pytest.raises(ConfigError, match="extends itself"):
+        load_config(tmp_path / "a.yaml")
