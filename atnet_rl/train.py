@@ -18,14 +18,8 @@ thread count, the losses of a run that was never interrupted; a finished run fou
 directory is reused without training.
 
 Under ``torchrun --nproc_per_node=N`` the same call trains with DistributedDataParallel (gloo on
-CPU, nccl on GPU): every rank draws its own batches (sampler seed ``seed + rank``), gradients are
-averaged, rank 0 validates, logs and writes the checkpoints, and the validation error is
-broadcast so every rank makes the same early-stopping decision. The N-pair negatives of a rank are
-the other pairs of its own batch (no cross-rank gathering), as in single-process training with
-that batch size.
-
-The choices of ours (one forward pass for anchors and positives, lr 1e-3 for the small
-backbone from scratch) are in docs/design.md.
+CPU, nccl on GPU); rank 0 validates and writes, and every rank takes the same early-stopping
+decision. docs/design.md has the details and the choices of ours.
 
 Examples:
     >>> cfg = load_embedding_config("recipes/configs/embedding", "tcn",
