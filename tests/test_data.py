@@ -22,10 +22,12 @@ from atnet_rl.data import (
     frames_to_tensor,
     read_labels,
     read_meta,
+    read_video,
     square_frame,
     write_demo,
 )
 from atnet_rl.data.augment import random_saturation, random_zoom
+from atnet_rl.data.video_decode import crop_region, decode_video
 
 
 def smooth_video(num_frames: int, size: int = 32, phase: float = 0.0) -> np.ndarray:
@@ -255,6 +257,23 @@ def test_tcn_naming_and_flat_layout_with_centre_crop(tmp_path):
     # 32x48 padded to 48x48 then resized to 32: black bands of 8 * 32 / 48 rows, top and bottom.
     assert padded[:, :5].float().mean() < 2 and padded[:, -5:].float().mean() < 2
     assert padded[:, 6:-6].float().mean() > 60
+
+
+@pytest.mark.parametrize("crop", ["center", "pad", "stretch"])
+def test_reader_crops_as_the_full_frames_would_be_cropped(tmp_path, crop):
+    # Frames are squared before the colour conversion now (cheaper on 1080p): every mode, the
+    # portrait centre crop that reaches into the side padding included, gives the same pixels.
+    portrait = smooth_video(5, size=48)[:, :, 12:36]  # [5, 48, 24, 3]
+    for k in range(2):
+        write_cv2_video(tmp_path / f"tall_view{k}.mp4", portrait)
+    frames = MultiViewVideos(tmp_path, image_size=16, crop=crop, side_pad=8).frames(0, 0)
+    full = read_video(tmp_path / "tall_view0.mp4")
+    expected = np.stack([square_frame(f, 16, crop, side_pad=8) for f in full])
+    assert np.array_equal(frames.numpy(), expected)
+    region = crop_region(48, 24, crop, side_pad=8)
+    assert region == {"center": (40, 40), "pad": (48, 48), "stretch": (48, 24)}[crop]
+    kept, timing = decode_video(tmp_path / "tall_view0.mp4", None)  # no size: frames as they are
+    assert np.array_equal(kept, full) and timing.source_indices.tolist() == list(range(5))
 
 
 def test_square_frame_modes_exact():
