@@ -6,7 +6,7 @@ The dataset reader (:class:`atnet_rl.data.MultiViewVideos`), the expert video
 embedding trained through the reader sees at reward time the pixels it was trained on. Frames are
 decoded one at a time with OpenCV and each is squared (:func:`square_frame`) and resized as soon
 as it is read, so memory holds the output frames and one full-size frame, whatever the length and
-resolution of the input (a minute of 1080p is about 11 GiB of full frames, 22 MiB at 64 px).
+resolution of the input (a minute of 1080p at 30 fps is 10 GiB of full frames, 22 MiB at 64 px).
 
 Resampling in time (``target_fps``): output frame ``k`` shows time ``k / target_fps`` and is the
 source frame nearest to it, ``floor(k * fps / target_fps + 1/2)``; frames are dropped when the
