@@ -50,8 +50,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
     every :meth:`sample` forces the next ``forced_per_batch`` of them into the **last** entries of
     the batch (the batch keeps its size). Set ``forced_per_batch = ceil(frames_per_batch /
     updates_per_batch)`` and every new transition is forced exactly once over the updates that
-    follow its write. Transitions still queued when the next write arrives (writes with no
-    samples in between) are forced before its own. Once the queue is empty, the newest
+    follow its write. A write replaces what is left of the queue, so the random frames written
+    before learning starts do not make every later forced item lag behind. Once the queue is
+    empty, the newest
     transition of each env fills the forced places (classic CER). Forced items get the weight a
     proportional draw of them would get.
     ``docs/replay.md`` gives the reasons for each choice.
@@ -146,11 +147,10 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         return self._queue.clone()
 
     def _enqueue(self, index: torch.Tensor) -> None:
-        # a slot written again no longer holds the transition queued for it: drop that entry (the
-        # queue is in time order, not in storage order, so keeping the last max_capacity entries
-        # alone would keep an overwritten slot of an env_major write and force it twice)
-        kept = self._queue[~torch.isin(self._queue, index)]
-        self._queue = torch.cat([kept, index])[-self._max_capacity :]
+        # A write replaces what is left: transitions written while nothing samples (the random
+        # frames before learning starts) would otherwise queue up and every later forced item
+        # would lag that far behind the newest data.
+        self._queue = index.clone()
 
     def add(self, index: int | torch.Tensor) -> None:
         super().add(index)
@@ -245,7 +245,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
                 f"batch_size ({batch_size}) is smaller than the {self.forced_per_batch} new "
                 f"transitions (forced_per_batch) that every batch must hold"
             )
-        forced = self._next_forced()
+        forced, queue = self._next_forced()
         if forced.numel() and int(forced.max()) >= size:
             raise RuntimeError(
                 f"forced indices {forced.tolist()} lie beyond the {size} stored items: the "
@@ -260,6 +260,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         # float32: the dtype of the trees (TorchRL's float64 trees reject float priorities)
         mass = torch.rand(batch_size - forced.numel(), generator=self._rng)
         drawn = torch.as_tensor(self._sum_tree.scan_lower_bound(mass.mul_(p_sum)))
+        self._queue = queue  # taken off only once the batch can be drawn
         index = torch.cat([drawn.clamp_max_(size - 1), forced])
         tree_value = self._tree_value(index)
         zero = tree_value == 0
@@ -275,17 +276,18 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         weight = torch.pow(tree_value / p_min, -self._beta)
         return index, {"priority_weight": weight}
 
-    def _next_forced(self) -> torch.Tensor:
-        # the next queued new transitions; once the queue runs dry, the newest of each env
+    def _next_forced(self) -> tuple[torch.Tensor, torch.Tensor]:
+        # (forced, the queue after them): the next queued new transitions, then, once the queue
+        # runs dry, the newest of each env
         newest = self._newest[self._newest >= 0]
         if not newest.numel():
-            return newest
+            return newest, self._queue
         count = self.forced_per_batch
-        forced, self._queue = self._queue[:count], self._queue[count:]
+        forced, queue = self._queue[:count], self._queue[count:]
         missing = count - forced.numel()
         if missing:
             forced = torch.cat([forced, newest.repeat(-(-missing // newest.numel()))[:missing]])
-        return forced
+        return forced, queue
 
     def _tree_value(self, index: torch.Tensor) -> torch.Tensor:
         # the tree returns a 0-d tensor for a one-element index
@@ -370,12 +372,13 @@ def make_replay_buffer(
 
     Args:
         capacity (int): maximum number of transitions, >= 1.
-        batch_size (int): transitions per ``rb.sample()``, in ``[num_envs, capacity]``.
+        batch_size (int): transitions per ``rb.sample()``, in ``[forced_per_batch, capacity]``.
         alpha (float, optional): priority exponent, >= 0. Defaults to ``0.6``.
         beta (float, optional): importance-sampling exponent, >= 0. Anneal it through
             ``rb.sampler.beta``. Defaults to ``0.4``.
         eps (float, optional): added to ``|td_error|``, > 0. Defaults to ``1e-6``.
-        num_envs (int, optional): parallel envs whose newest transition is in every batch.
+        num_envs (int, optional): parallel envs writing to the buffer (their newest transitions
+            fill the forced places once the queue of new ones is empty).
             Defaults to ``1``.
         device (str or torch.device, optional): device of the stored tensors (the priority trees
             stay on the CPU). Defaults to ``"cpu"``.
@@ -415,6 +418,8 @@ def make_replay_buffer(
     if batch_size > capacity:
         raise ValueError(f"batch_size ({batch_size}) must not exceed capacity ({capacity})")
     _check_int("num_envs", num_envs, 1)
+    if forced_per_batch is not None:
+        _check_int("forced_per_batch", forced_per_batch, 1)
     forced = num_envs if forced_per_batch is None else forced_per_batch
     if forced > batch_size:
         raise ValueError(

@@ -1,10 +1,11 @@
 """Prioritised combined replay: CER forcing, priorities, weights, state, DDPGLoss end to end."""
 
 import math
+from collections import Counter
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
@@ -44,22 +45,172 @@ def tree_values(sampler: PrioritizedSampler, index: torch.Tensor) -> torch.Tenso
     return torch.as_tensor(sampler._sum_tree[index])
 
 
+def flatten(data: TensorDict, layout: str) -> TensorDict:
+    """A collector batch [num_envs, T] flattened the way ``layout`` says."""
+    return data.reshape(-1) if layout == "env_major" else data.transpose(0, 1).reshape(-1)
+
+
+def forced_tails(rb: TensorDictReplayBuffer, samples: int) -> list[TensorDict]:
+    """The forced entries (the last ``forced_per_batch``) of the next ``samples`` batches."""
+    n = rb.sampler.forced_per_batch
+    return [rb.sample()[-n:] for _ in range(samples)]
+
+
 @pytest.mark.parametrize("num_envs", [1, 3])
 @pytest.mark.parametrize("layout", ["env_major", "time_major"])
-def test_newest_transition_of_each_env_is_in_every_batch(num_envs, layout):
-    rb = make_replay_buffer(capacity=50, batch_size=8, num_envs=num_envs, layout=layout)
-    steps = 7
+def test_each_step_of_a_write_is_forced_in_turn_then_the_newest_of_each_env(num_envs, layout):
+    capacity, steps = 50, 7
+    rb = make_replay_buffer(capacity=capacity, batch_size=8, num_envs=num_envs, layout=layout)
     for round_ in range(6):  # 6 * 7 * 3 > 50: the writes wrap around the storage
-        data = collector_batch(num_envs, steps, first_step=round_ * steps)
-        flat = data.reshape(-1) if layout == "env_major" else data.transpose(0, 1).reshape(-1)
-        rb.extend(flat)
-        newest_step = (round_ + 1) * steps - 1
-        for _ in range(5):
+        rb.extend(flatten(collector_batch(num_envs, steps, first_step=round_ * steps), layout))
+        cursor = round_ * steps * num_envs  # where the round-robin writer started this write
+        position = [  # [t][env] -> position of step t of env in the flattened write
+            [e * steps + t if layout == "env_major" else t * num_envs + e for e in range(num_envs)]
+            for t in range(steps)
+        ]
+        # forced_per_batch defaults to num_envs: batch t forces step t of every env, in env
+        # order; after the 7 steps the queue is empty and the newest (step 6) is forced
+        for t in [*range(steps), steps - 1, steps - 1]:
             batch = rb.sample()
             assert batch.shape == (8,)
+            expected = [(cursor + p) % capacity for p in position[t]]
+            assert batch["index"][-num_envs:].tolist() == expected
             assert batch["env"][-num_envs:].tolist() == list(range(num_envs))
-            assert batch["step"][-num_envs:].tolist() == [newest_step] * num_envs
+            assert batch["step"][-num_envs:].tolist() == [round_ * steps + t] * num_envs
+        assert rb.sampler.queued_index.numel() == 0
     assert rb.sampler.newest_index.tolist() == batch["index"][-num_envs:].tolist()
+
+
+@pytest.mark.parametrize("num_envs", [1, 2])
+@pytest.mark.parametrize("layout", ["env_major", "time_major"])
+def test_over_the_updates_of_a_collector_batch_each_new_transition_is_forced_once(
+    num_envs, layout
+):
+    # the recipe: 80 frames per collector batch, 40 updates, ceil(80 / 40) = 2 forced per batch
+    frames, updates = 80, 40
+    steps = frames // num_envs
+    rb = make_replay_buffer(
+        capacity=200, batch_size=16, num_envs=num_envs, layout=layout,
+        forced_per_batch=math.ceil(frames / updates),
+    )
+    for write in range(3):  # 240 > 200: the third write wraps around the storage
+        first = write * steps
+        index = rb.extend(flatten(collector_batch(num_envs, steps, first_step=first), layout))
+        tails = forced_tails(rb, updates)
+        forced = torch.cat([tail["index"] for tail in tails])
+        # the union of the forced places is exactly the 80 new indices, each once
+        assert len(set(index.tolist())) == frames
+        assert sorted(forced.tolist()) == sorted(index.tolist())
+        # in time order: update k forces step k of both envs, or steps 2k, 2k + 1 of the one env
+        for k, tail in enumerate(tails):
+            if num_envs == 2:
+                assert tail["env"].tolist() == [0, 1]
+                assert tail["step"].tolist() == [first + k, first + k]
+            else:
+                assert tail["step"].tolist() == [first + 2 * k, first + 2 * k + 1]
+        assert rb.sampler.queued_index.numel() == 0
+
+
+@pytest.mark.parametrize(
+    ("num_envs", "layout", "newest_in_write"),
+    [
+        (1, "env_major", [79, 79]),
+        (1, "time_major", [79, 79]),
+        (2, "env_major", [39, 79]),  # env 0 is 0-39, env 1 is 40-79
+        (2, "time_major", [78, 79]),  # step 39 of env 0, of env 1
+    ],
+)
+def test_samples_beyond_the_schedule_force_the_newest_of_each_env(
+    num_envs, layout, newest_in_write
+):
+    frames, updates, extra = 80, 40, 10
+    steps = frames // num_envs
+    rb = make_replay_buffer(
+        capacity=300, batch_size=16, num_envs=num_envs, layout=layout, forced_per_batch=2
+    )
+    for write in range(2):
+        index = rb.extend(flatten(collector_batch(num_envs, steps, write * steps), layout))
+        assert index.tolist() == list(range(write * frames, (write + 1) * frames))
+        forced = [tail["index"].tolist() for tail in forced_tails(rb, updates + extra)]
+        assert sorted(sum(forced[:updates], [])) == index.tolist()
+        # the queue is dry: the newest transition of each env fills the forced places
+        newest = [write * frames + i for i in newest_in_write]
+        assert forced[updates:] == [newest] * extra
+        assert rb.sampler.newest_index.tolist() == sorted(set(newest))
+        # still only transitions of this write: none of the previous write is forced
+        assert set(sum(forced, [])) == set(index.tolist())
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    num_envs=st.integers(1, 4),
+    steps=st.integers(1, 25),
+    updates=st.integers(1, 40),
+    writes=st.integers(1, 3),
+    extra_capacity=st.integers(0, 50),
+    batch_size=st.integers(1, 40),
+    layout=st.sampled_from(["env_major", "time_major"]),
+)
+def test_the_schedule_forces_every_new_transition_and_only_new_ones(
+    num_envs, steps, updates, writes, extra_capacity, batch_size, layout
+):
+    frames = num_envs * steps
+    forced_per_batch = math.ceil(frames / updates)
+    capacity = frames + extra_capacity
+    assume(forced_per_batch <= batch_size <= capacity)
+    rb = make_replay_buffer(
+        capacity=capacity, batch_size=batch_size, num_envs=num_envs, layout=layout,
+        forced_per_batch=forced_per_batch,
+    )
+    for write in range(writes):
+        first = write * steps
+        index = rb.extend(flatten(collector_batch(num_envs, steps, first_step=first), layout))
+        tails = forced_tails(rb, updates)
+        forced = torch.cat([tail["index"] for tail in tails]).tolist()
+        new = set(index.tolist())
+        assert new <= set(forced)  # every new transition is forced at least once
+        assert set(forced) <= new  # and nothing else is
+        # the forced slots hold this write's data (the storage wraps around when it is small)
+        step = torch.cat([tail["step"] for tail in tails])
+        assert torch.all((step >= first) & (step < first + steps))
+        # only the newest of each env, which fills the places once the queue is dry, repeats
+        repeated = {i for i, count in Counter(forced).items() if count > 1}
+        assert repeated <= set(rb.sampler.newest_index.tolist())
+        assert rb.sampler.queued_index.numel() == 0
+
+
+def test_a_write_replaces_what_is_left_of_the_queue():
+    # before learning starts nothing samples; a backlog of those writes would make every later
+    # forced transition lag behind the newest data
+    rb = make_replay_buffer(capacity=20, batch_size=3, forced_per_batch=1)
+    rb.extend(collector_batch(1, 4).reshape(-1))  # 0-3
+    forced = [int(tail["index"]) for tail in forced_tails(rb, 2)]
+    rb.extend(collector_batch(1, 4, first_step=4).reshape(-1))  # 4-7
+    assert rb.sampler.queued_index.tolist() == [4, 5, 6, 7]
+    forced += [int(tail["index"]) for tail in forced_tails(rb, 5)]
+    assert forced == [0, 1, 4, 5, 6, 7, 7]
+
+
+@pytest.mark.parametrize(
+    ("layout", "queue"),
+    [
+        # write 2: env 0 -> 8, 9, 0, 1, env 1 -> 2-5, queued time first
+        ("env_major", [8, 2, 9, 3, 0, 4, 1, 5]),
+        # write 2: step t of env e -> 8 + 2t + e, wrapping at 10
+        ("time_major", [8, 9, 0, 1, 2, 3, 4, 5]),
+    ],
+)
+def test_a_write_that_wraps_the_storage_queues_its_own_slots(layout, queue):
+    rb = make_replay_buffer(
+        capacity=10, batch_size=4, num_envs=2, layout=layout, forced_per_batch=2
+    )
+    rb.extend(flatten(collector_batch(2, 4), layout))
+    rb.extend(flatten(collector_batch(2, 4, first_step=4), layout))  # wraps: 0-5 overwritten
+    assert rb.sampler.queued_index.tolist() == queue
+    tails = forced_tails(rb, 4)
+    assert torch.cat([tail["index"] for tail in tails]).tolist() == queue
+    # each slot is forced once, with the data of write 2, in time order
+    assert torch.cat([tail["step"] for tail in tails]).tolist() == [4, 4, 5, 5, 6, 6, 7, 7]
 
 
 def test_single_adds_count_as_steps_of_the_envs_in_turn():
@@ -67,7 +218,10 @@ def test_single_adds_count_as_steps_of_the_envs_in_turn():
     for i in range(5):
         rb.add(TensorDict({"observation": torch.full((OBS,), float(i))}, []))
     assert rb.sampler.newest_index.tolist() == [3, 4]
-    assert rb.sample()["index"][-2:].tolist() == [3, 4]
+    assert rb.sampler.queued_index.tolist() == [4]  # each add is a write: it replaces the queue
+    forced = [tail["index"].tolist() for tail in forced_tails(rb, 4)]
+    # the queued one fills the first place, the newest of the first env the second
+    assert forced == [[4, 3], [3, 4], [3, 4], [3, 4]]
 
 
 def test_no_index_is_forced_before_the_first_write_the_sampler_sees():
@@ -78,12 +232,13 @@ def test_no_index_is_forced_before_the_first_write_the_sampler_sees():
     index, info = sampler.sample(storage, 6)
     assert index.shape == (6,) and info["priority_weight"].shape == (6,)
     assert sampler.newest_index.tolist() == [-1, -1]
+    assert sampler.queued_index.numel() == 0
 
 
-def test_a_batch_of_num_envs_holds_only_the_newest():
+def test_a_batch_of_forced_per_batch_holds_only_forced_transitions():
     rb = make_replay_buffer(capacity=10, batch_size=2, num_envs=2)
-    rb.extend(collector_batch(2, 3).reshape(-1))
-    assert rb.sample()["index"].tolist() == [2, 5]
+    rb.extend(collector_batch(2, 3).reshape(-1))  # env 0 is 0-2, env 1 is 3-5
+    assert [rb.sample()["index"].tolist() for _ in range(4)] == [[0, 3], [1, 4], [2, 5], [2, 5]]
 
 
 def test_write_that_is_not_a_multiple_of_num_envs_raises():
@@ -98,6 +253,8 @@ def test_sampling_frequencies_follow_priorities():
     rb = make_replay_buffer(capacity=64, batch_size=64, alpha=alpha, beta=0.4)
     rb.extend(collector_batch(1, 5).reshape(-1))
     rb.update_priority(torch.arange(5), priority)
+    # forced_per_batch=1: the write's 5 transitions in turn, then the newest in every batch
+    assert [int(tail["index"]) for tail in forced_tails(rb, 5)] == [0, 1, 2, 3, 4]
     counts = torch.zeros(5)
     for _ in range(300):
         index = rb.sample()["index"]
@@ -114,20 +271,46 @@ def test_sampling_frequencies_follow_priorities():
 
 def test_weights_match_the_documented_formula_for_drawn_and_forced_samples():
     alpha, beta, eps = 1.0, 0.5, 1e-6
-    rb = make_replay_buffer(capacity=32, batch_size=32, alpha=alpha, beta=beta, eps=eps)
+    rb = make_replay_buffer(
+        capacity=32, batch_size=32, alpha=alpha, beta=beta, eps=eps, forced_per_batch=5
+    )
     rb.extend(collector_batch(1, 5).reshape(-1))
     rb.update_priority(torch.arange(5), torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0]))
+
+    def expected(index):
+        # (N P(i))^-beta / max_j (N P(j))^-beta = ((p_i + eps)^alpha / (p_min + eps)^alpha)^-beta
+        return ((((index + 1 + eps) ** alpha) / (1 + eps) ** alpha) ** -beta).float()
+
     batch = rb.sample()
-    index = batch["index"]
-    # (N P(i))^-beta / max_j (N P(j))^-beta = ((p_i + eps)^alpha / (p_min + eps)^alpha)^-beta
-    expected = (((index + 1 + eps) ** alpha) / (1 + eps) ** alpha) ** -beta
-    torch.testing.assert_close(batch["priority_weight"], expected.float())
-    # the forced newest (index 4, priority 5) gets the weight a proportional draw of it gets
-    assert index[-1] == 4
-    assert batch["priority_weight"][-1].item() == pytest.approx(5 ** -0.5, rel=1e-5)
-    drawn_4 = (index[:-1] == 4).nonzero()
-    assert drawn_4.numel() > 0
-    assert torch.all(batch["priority_weight"][drawn_4] == batch["priority_weight"][-1])
+    index, weight = batch["index"], batch["priority_weight"]
+    assert index[-5:].tolist() == [0, 1, 2, 3, 4]  # the whole write, forced
+    torch.testing.assert_close(weight, expected(index))
+    # each forced item gets the weight a proportional draw of it gets: p_i^-0.5 here
+    torch.testing.assert_close(weight[-5:], torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0]) ** -0.5)
+    for i in range(5):
+        assert torch.all(weight[:-5][index[:-5] == i] == weight[-5 + i])
+    assert weight[:-5][index[:-5] == 4].numel() > 0  # the highest priority was drawn too
+
+    # the queue is dry: the newest (index 4, priority 5) fills every forced place
+    batch = rb.sample()
+    assert batch["index"][-5:].tolist() == [4] * 5
+    torch.testing.assert_close(batch["priority_weight"], expected(batch["index"]))
+    assert batch["priority_weight"][-5:].tolist() == pytest.approx([5**-0.5] * 5, rel=1e-5)
+
+    # a new write enters with the max priority seen (5), hence the smallest weight, not 1.0
+    rb.extend(collector_batch(1, 2).reshape(-1))  # 5, 6
+    batch = rb.sample()
+    assert batch["index"][-5:].tolist() == [5, 6, 6, 6, 6]
+    assert batch["priority_weight"][-5:].tolist() == pytest.approx([5**-0.5] * 5, rel=1e-5)
+
+
+def test_with_alpha_zero_every_weight_is_one():
+    rb = make_replay_buffer(capacity=32, batch_size=8, alpha=0.0, beta=0.7, forced_per_batch=3)
+    rb.extend(collector_batch(1, 6).reshape(-1))
+    rb.update_priority(torch.arange(6), torch.tensor([0.1, 1.0, 10.0, 100.0, 0.5, 3.0]))
+    batch = rb.sample()
+    assert batch["index"][-3:].tolist() == [0, 1, 2]
+    assert torch.all(batch["priority_weight"] == 1)
 
 
 @settings(max_examples=25, deadline=None)
@@ -247,15 +430,19 @@ def fill_and_train(rb: TensorDictReplayBuffer, num_envs: int) -> None:
 
 def assert_same_next_samples(rb: TensorDictReplayBuffer, other: TensorDictReplayBuffer) -> None:
     assert other.sampler.newest_index.tolist() == rb.sampler.newest_index.tolist()
-    for seed in (3, 4):
-        torch.manual_seed(seed)
+    newest = rb.sampler.newest_index.tolist()
+    queue = rb.sampler.queued_index.tolist()
+    assert len(queue) == 10  # the last write of 12, 2 forced by the sample after it
+    assert other.sampler.queued_index.tolist() == queue
+    for k in range(7):  # 5 batches force the rest of the queue, then 2 the newest
+        torch.manual_seed(k)
         expected = rb.sample()
-        torch.manual_seed(seed)
+        torch.manual_seed(k)
         got = other.sample()
         assert torch.equal(got["index"], expected["index"])
         assert torch.equal(got["priority_weight"], expected["priority_weight"])
         assert torch.equal(got["observation"], expected["observation"])
-        assert got["index"][-2:].tolist() == rb.sampler.newest_index.tolist()
+        assert got["index"][-2:].tolist() == (queue[2 * k : 2 * k + 2] if k < 5 else newest)
 
 
 def test_state_dict_round_trip_gives_the_same_next_samples():
@@ -290,11 +477,15 @@ def test_loading_state_of_another_cer_setup_raises(tmp_path):
         make_replay_buffer(capacity=40, batch_size=8).loads(tmp_path / "plain")
 
 
-def test_empty_forgets_the_newest_indices():
+def test_empty_forgets_the_newest_indices_and_the_queue():
     rb = make_replay_buffer(capacity=40, batch_size=8, num_envs=2)
     rb.extend(collector_batch(2, 4).reshape(-1))
     rb.empty()
     assert rb.sampler.newest_index.tolist() == [-1, -1]
+    assert rb.sampler.queued_index.numel() == 0
+    # what comes after is forced on its own; the emptied write is gone
+    rb.extend(collector_batch(2, 2, first_step=10).reshape(-1))  # env 0 is 0-1, env 1 is 2-3
+    assert [tail["index"].tolist() for tail in forced_tails(rb, 3)] == [[0, 2], [1, 3], [1, 3]]
 
 
 def test_buffer_is_set_up_for_cer():
@@ -303,6 +494,10 @@ def test_buffer_is_set_up_for_cer():
     assert rb.priority_key == "td_error"
     assert not rb._prefetch  # a prefetched batch would predate the newest write
     assert (rb.sampler.alpha, rb.sampler.beta, rb.sampler.num_envs) == (0.5, 0.3, 2)
+    assert rb.sampler.forced_per_batch == 2  # num_envs by default
+    rb = make_replay_buffer(capacity=40, batch_size=8, num_envs=2, forced_per_batch=5)
+    assert rb.sampler.forced_per_batch == 5
+    assert "forced_per_batch=5" in repr(rb.sampler)
 
 
 @pytest.mark.parametrize(
@@ -316,7 +511,28 @@ def test_buffer_is_set_up_for_cer():
         ({"capacity": 10, "batch_size": 4, "alpha": math.nan}, "alpha must be"),
         ({"capacity": 10, "batch_size": 4, "eps": 0.0}, "eps must be > 0"),
         ({"capacity": 10, "batch_size": 4, "num_envs": 0}, "num_envs must be an int >= 1"),
-        ({"capacity": 10, "batch_size": 4, "num_envs": 5}, r"num_envs \(5\) must not exceed"),
+        (
+            {"capacity": 10, "batch_size": 4, "num_envs": 5},
+            r"5 forced new transitions \(forced_per_batch, default num_envs\) must not exceed "
+            r"batch_size \(4\)",
+        ),
+        (
+            {"capacity": 10, "batch_size": 4, "forced_per_batch": 5},
+            r"5 forced new transitions \(forced_per_batch, default num_envs\) must not exceed "
+            r"batch_size \(4\)",
+        ),
+        (
+            {"capacity": 10, "batch_size": 4, "forced_per_batch": 0},
+            "forced_per_batch must be an int >= 1, got 0",
+        ),
+        (
+            {"capacity": 10, "batch_size": 4, "forced_per_batch": True},
+            "forced_per_batch must be an int >= 1, got True",
+        ),
+        (
+            {"capacity": 10, "batch_size": 4, "forced_per_batch": 2.0},
+            "forced_per_batch must be an int >= 1, got 2.0",
+        ),
         ({"capacity": 10, "batch_size": 4, "storage": "list"}, "storage must be one of"),
         ({"capacity": 10, "batch_size": 4, "layout": "random"}, "layout must be one of"),
         ({"capacity": 10, "batch_size": 4, "scratch_dir": "x"}, "scratch_dir is only used"),
@@ -327,13 +543,23 @@ def test_bad_arguments_raise(kwargs, message):
         make_replay_buffer(**kwargs)
 
 
-def test_batch_smaller_than_the_forced_transitions_raises():
+@pytest.mark.parametrize("forced_per_batch", [0, -1, True, False, 1.5])
+def test_sampler_rejects_a_bad_forced_per_batch(forced_per_batch):
+    with pytest.raises(ValueError, match="forced_per_batch must be an int >= 1, got"):
+        PrioritizedCombinedSampler(10, 0.6, 0.4, num_envs=2, forced_per_batch=forced_per_batch)
+
+
+def test_batch_smaller_than_the_forced_transitions_raises_and_keeps_the_queue():
     storage = LazyTensorStorage(10)
-    sampler = PrioritizedCombinedSampler(10, alpha=0.6, beta=0.4, num_envs=3)
+    sampler = PrioritizedCombinedSampler(10, alpha=0.6, beta=0.4, num_envs=1, forced_per_batch=3)
     rb = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=2)
-    rb.extend(collector_batch(3, 2).reshape(-1))
-    with pytest.raises(ValueError, match=r"batch_size \(2\) is smaller than the 3 newest"):
+    rb.extend(collector_batch(1, 6).reshape(-1))
+    message = r"batch_size \(2\) is smaller than the 3 new transitions \(forced_per_batch\)"
+    with pytest.raises(ValueError, match=message):
         rb.sample()
+    assert sampler.queued_index.tolist() == [0, 1, 2, 3, 4, 5]  # nothing consumed
+    index, _ = sampler.sample(storage, 3)
+    assert index.tolist() == [0, 1, 2]
 
 
 def test_memmap_storage_works(tmp_path):
@@ -341,7 +567,8 @@ def test_memmap_storage_works(tmp_path):
         capacity=20, batch_size=4, num_envs=2, storage="lazy_memmap", scratch_dir=tmp_path / "mm"
     )
     rb.extend(collector_batch(2, 3).reshape(-1))
-    assert rb.sample()["step"][-2:].tolist() == [2, 2]
+    forced = [tail["step"].tolist() for tail in forced_tails(rb, 4)]
+    assert forced == [[0, 0], [1, 1], [2, 2], [2, 2]]
 
 
 def test_ddpg_loss_step_on_a_sampled_batch_updates_priorities():
@@ -363,7 +590,8 @@ def test_ddpg_loss_step_on_a_sampled_batch_updates_priorities():
     optimizer = torch.optim.Adam(loss.parameters(), lr=1e-3)
 
     batch = rb.sample()
-    assert batch["step"][-2:].tolist() == [11, 11]
+    assert batch["env"][-2:].tolist() == [0, 1]
+    assert batch["step"][-2:].tolist() == [0, 0]  # the first step of the new collector batch
     out = loss(batch)
     (out["loss_actor"] + out["loss_value"]).backward()
     assert all(p.grad is not None for p in critic.parameters())

@@ -22,7 +22,7 @@ import torch
 
 from atnet_rl.nets import write_atomic
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: learner/progress/best_actor parts, the replay queue
 
 
 def save_training_state(path: str | os.PathLike, **state: Any) -> Path:
