@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import tqdm
 from omegaconf import DictConfig
+from torchrl.data.postprocs import MultiStep
 
 from atnet_rl.agents import (
     NOT_FOR_BUFFER,
@@ -43,13 +44,11 @@ from atnet_rl.agents import (
     make_critic,
     make_exploration_policy,
     make_pour_env,
-    peak_memory_bytes,
     strip_for_buffer,
 )
 from atnet_rl.agents.report import print_report, write_comparison, write_run_outputs
 from atnet_rl.agents.stages import (
     LABELS,
-    architecture_name,
     check_inputs,
     ensure_demos,
     ensure_embedding,
@@ -57,6 +56,7 @@ from atnet_rl.agents.stages import (
 )
 from atnet_rl.config import load_config, save_config, to_dict
 from atnet_rl.logging import RunLogger
+from atnet_rl.memory import peak_memory_bytes
 from atnet_rl.nets import load_embedding_net
 from atnet_rl.replay import make_replay_buffer
 from atnet_rl.transforms import ATNetEmbedding
@@ -75,7 +75,8 @@ def make_envs(cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, 
         image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
         num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
         layout_seed=cfg.expert.seed if cfg.env.layout == "expert" else None,
-        time_feature=cfg.state.time_feature, terminate_on_failure=cfg.env.terminate_on_failure,
+        time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
+        terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=float(cfg.reward.scale), reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize,
     )
@@ -102,7 +103,7 @@ def train_ddpg(
 
     observation_dim = train_env.observation_spec["observation"].shape[-1]
     action_spec = train_env.action_spec_unbatched
-    net_args = (cfg.network.hidden_sizes, cfg.network.activation)
+    net_args = (cfg.network.hidden_sizes, cfg.network.activation, cfg.network.layer_norm)
     actor = make_actor(observation_dim, action_spec, *net_args)
     critic = make_critic(observation_dim, action_spec.shape[-1], *net_args)
     x = cfg.exploration
@@ -110,7 +111,9 @@ def train_ddpg(
         actor, action_spec, kind=x.kind, sigma=float(x.sigma), sigma_end=float(x.sigma_end),
         annealing_frames=x.annealing_frames, theta=float(x.theta))
     learner = Learner(
-        actor, critic, gamma=float(cfg.loss.gamma), loss_function=cfg.loss.loss_function,
+        actor, critic, action_spec, kind=cfg.loss.kind, policy_noise=float(cfg.loss.policy_noise),
+        noise_clip=float(cfg.loss.noise_clip), policy_delay=cfg.loss.policy_delay,
+        gamma=float(cfg.loss.gamma), loss_function=cfg.loss.loss_function,
         target_update_eps=float(cfg.loss.target_update_eps), lr_actor=float(cfg.optim.lr_actor),
         lr_critic=float(cfg.optim.lr_critic), weight_decay=float(cfg.optim.weight_decay),
         max_grad_norm=float(cfg.optim.max_grad_norm))
@@ -122,6 +125,8 @@ def train_ddpg(
         num_envs=cfg.collector.num_workers,
         forced_per_batch=forced_per_update(frames_per_batch, updates_per_batch))
 
+    n_steps = cfg.loss.n_steps  # n-step targets: the value estimator reads "steps_to_next_obs"
+    nstep = MultiStep(float(cfg.loss.gamma), n_steps) if n_steps > 1 else None
     state = None
     if checkpoint.exists():
         state = checkpoint.load(buffer, learner=learner, exploration=policy[-1],
@@ -162,6 +167,8 @@ def train_ddpg(
                 {"frames": progress.frames, "reward": reward, "beads_in_target": beads})
             logger.log({"episode": len(progress.episodes), "episode_reward": reward,
                         "episode_beads_in_target": beads}, step=progress.frames)
+        if nstep is not None:  # batches end at episode ends, so no n-step target is cut short
+            data = nstep(data.clone() if data.ndim > 1 else data.unsqueeze(0))
         buffer.extend(strip_for_buffer(data, NOT_FOR_BUFFER))
         metrics: dict[str, float] = {}
         if progress.frames >= cfg.collector.init_random_frames:
@@ -197,9 +204,10 @@ def train_ddpg(
         result = evaluate(cfg.eval.final_episodes, cfg.seed + FINAL_EVAL_SEED_OFFSET, True)
     eval_env.close()
     summary = {
-        **result.summary(), "architecture": LABELS[architecture_name(net)],
+        **result.summary(), "architecture": LABELS[net.architecture],
         "reward_source": cfg.reward.source, "actor": final_actor,
         "embedding_checkpoint": str(embedding_checkpoint), "expert_video": str(expert.source),
+        "expert_frames": expert.report,
         "frames": progress.frames, "updates": learner.updates,
         "train_episodes": len(progress.episodes), "evaluations": progress.evaluations,
     }

@@ -1,43 +1,42 @@
-"""recipes/ddpg_pour.py end to end at a tiny budget, its resume, scale-out and input checks.
+"""recipes/ddpg_pour.py as a user runs it (a subprocess), at a tiny budget: outputs, compare mode,
+determinism, resume; and the recipe's input checks (``atnet_rl.agents.stages``) before any work.
 
-The pipeline test runs the recipe in-process on a handful of 32 px demos, two embedding
-iterations and 48 env frames per agent, then resumes it; the other tests need no pipeline.
+The runs use 32 px demos, two embedding iterations and a few 12-step episodes; the demos and the
+embedding are recorded once per module and reused by every run.
 """
 
 import csv
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-import torch
 from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import ddpg_pour  # noqa: E402
-
-from atnet_rl.agents import (  # noqa: E402
+from atnet_rl.agents import (
     ExpertVideoError,
     ShortExpertVideoWarning,
     joint_trajectory_distance,
     load_expert_video,
     load_training_state,
-    make_pour_env,
 )
-from atnet_rl.config import ConfigError, load_config  # noqa: E402
-from atnet_rl.data import write_demo  # noqa: E402
-from atnet_rl.nets import ATNet  # noqa: E402
-from atnet_rl.transforms import ATNetEmbedding  # noqa: E402
+from atnet_rl.agents.stages import EmbeddingMismatchError, check_inputs
+from atnet_rl.config import ConfigError, load_config
+from atnet_rl.data import write_demo
+from atnet_rl.nets import TCN, ATNet, ImageSizeError
+from atnet_rl.replay import make_replay_buffer
 
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "ddpg_pour.py"
+CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
 STEPS = 12
 
 
-def tiny(tmp: Path, *extra: str) -> list[str]:
-    """Overrides for a run of a few seconds (everything under ``tmp``)."""
+def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
+    """Overrides for a run of a few seconds; demos and embeddings under ``shared``."""
     return [
         "env.image_size=32", "env.num_beads=6", f"env.max_episode_steps={STEPS}",
         "demos.counts.train=2", "demos.counts.train_failed=0", "demos.counts.val=1",
@@ -47,149 +46,188 @@ def tiny(tmp: Path, *extra: str) -> list[str]:
         f"collector.total_frames={4 * STEPS}", f"collector.frames_per_batch={STEPS}",
         f"collector.init_random_frames={STEPS}", "buffer.batch_size=8", "buffer.capacity=500",
         "network.hidden_sizes=[16,16]", "exploration.annealing_frames=100",
-        "eval.episodes=1", "logger.use_wandb=false", f"run.checkpoint_every_frames={2 * STEPS}",
-        f"run.root={tmp}/runs", f"demos.root={tmp}/demos", f"embedding.output_root={tmp}/emb",
+        f"eval.every_frames={2 * STEPS}", "eval.episodes=2", "eval.final_episodes=1",
+        "logger.use_wandb=false", f"run.checkpoint_every_frames={2 * STEPS}",
+        f"run.root={run_root}", f"demos.root={shared}/demos", f"embedding.output_root={shared}/emb",
         *extra,
     ]  # fmt: skip
 
 
-@pytest.fixture
-def workdir(tmp_path):
-    return tmp_path
+def run_recipe(*overrides: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    result = subprocess.run([sys.executable, str(RECIPE), *overrides], capture_output=True,
+                            text=True, env=env, cwd=ROOT, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result
 
 
-def check_run_outputs(run: Path, label: str, frames: int) -> dict:
-    for output in ("config.yaml", "metrics.csv", "reward_curve.png", "eval.json",
-                   "eval_side_by_side.mp4", "checkpoint.pt", "throughput.json"):
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory) -> Path:
+    """Demos, expert and embedding of the tiny setup, made by a first short run."""
+    root = tmp_path_factory.mktemp("shared")
+    run_recipe(*tiny(root, root / "runs", "collector.total_frames=12", "eval.every_frames=0"))
+    return root
+
+
+def eval_numbers(run: Path) -> dict:
+    summary = json.loads((run / "eval.json").read_text())
+    return {k: summary[k] for k in ("returns", "beads_in_target", "joint_distances",
+                                    "evaluations", "frames", "updates", "actor")}
+
+
+def buffer_contents(run: Path):
+    state = load_training_state(run / "checkpoint.pt")
+    buffer = make_replay_buffer(500, 8)
+    buffer.loads(run / state["replay_buffer"])
+    return state, buffer[: len(buffer)]
+
+
+def test_outputs_and_report(shared, tmp_path):
+    result = run_recipe(*tiny(shared, tmp_path, "run.name=one", "reward.source=joints"))
+    run = tmp_path / "one"
+    for output in ("config.yaml", "metrics.csv", "evaluations.csv", "eval_curve.png",
+                   "reward_curve.png", "eval.json", "eval_side_by_side.mp4", "checkpoint.pt",
+                   "throughput.json"):
         assert (run / output).is_file(), f"{run / output} missing"
     summary = json.loads((run / "eval.json").read_text())
-    assert summary["episodes"] == 1 and summary["frames"] == frames
-    assert summary["architecture"] == label
-    assert 0.0 <= summary["mean_beads_in_target"] <= 1.0
-    assert summary["success_rate"] in (0.0, 1.0)
-    assert summary["mean_return"] < 0  # minus a distance, never zero for a real rollout
-    assert summary["mean_joint_distance"] >= 0
-    # one metrics row per finished episode, with its accumulated reward
+    assert summary["reward_source"] == "joints" and summary["architecture"] == "AT-Net"
+    assert summary["episodes"] == 1 and summary["frames"] == 4 * STEPS
+    assert [e["frames"] for e in summary["evaluations"]] == [2 * STEPS, 4 * STEPS]
+    assert all(len(e) == 5 for e in summary["evaluations"])
+    assert summary["mean_return"] < 0 and summary["mean_joint_distance"] >= 0
+    assert "used: source frames 0-12" in summary["expert_frames"]
+    # utd 0.5 from the first batch on (init_random_frames = one batch): STEPS / 2 per batch
+    assert summary["updates"] == 4 * STEPS // 2
     with open(run / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len([r for r in rows if r["episode"]]) == frames // STEPS
+    assert len([r for r in rows if r["episode"]]) == 4
+    cfg = OmegaConf.load(run / "config.yaml")
+    assert cfg.reward.source == "joints" and cfg.network.hidden_sizes == [16, 16]
     state = load_training_state(run / "checkpoint.pt")
-    assert state["frames"] == frames
-    assert (run / state["replay_buffer"]).is_dir()
-    assert len(list(run.glob("replay_buffer_*"))) == 1
-    return state
+    # 32 (embedding) + 6 + 6 (joints) + 1 (t/T); the critic also sees the 6 actions
+    shapes = {tuple(v.shape) for k, v in state["learner"]["loss"].items() if k.endswith("weight")}
+    assert {(16, 45), (16, 51)} <= shapes
+    assert "final eval (1 episodes" in result.stdout and str(run / "eval.json") in result.stdout
 
 
-def test_pipeline_compare_then_resume(workdir):
-    """The whole recipe, both embeddings (compare mode), then a resumed, longer run."""
-    out = ddpg_pour.main(tiny(workdir, "compare=true", "run.name=cmp"))
-    base = workdir / "runs" / "cmp"
-    for name in ("atnet", "tcn"):
-        check_run_outputs(base / name, ddpg_pour.LABELS[name], 4 * STEPS)
-    for output in ("reward_curves.png", "comparison.md", "comparison.json"):
+def test_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp_path):
+    run_recipe(*tiny(shared, tmp_path, "run.name=a"))
+    run_recipe(*tiny(shared, tmp_path, "run.name=b"))
+    assert eval_numbers(tmp_path / "a") == eval_numbers(tmp_path / "b")
+
+    # stopped after the checkpoint at 2 batches, then started again for the whole budget
+    run_recipe(*tiny(shared, tmp_path, "run.name=c", f"collector.total_frames={2 * STEPS}"))
+    half = load_training_state(tmp_path / "c" / "checkpoint.pt")
+    assert half["progress"]["frames"] == 2 * STEPS
+    out = run_recipe(*tiny(shared, tmp_path, "run.name=c"))
+    assert f"resuming from {tmp_path / 'c' / 'checkpoint.pt'} at {2 * STEPS} frames" in out.stdout
+    whole, resumed = buffer_contents(tmp_path / "c"), buffer_contents(tmp_path / "a")
+    assert whole[0]["progress"]["episodes"] == resumed[0]["progress"]["episodes"]
+    assert whole[0]["learner"]["updates"] == resumed[0]["learner"]["updates"]
+    assert (whole[1] == resumed[1]).all()
+    assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
+    with open(tmp_path / "c" / "metrics.csv") as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps == sorted(steps)
+
+
+def test_compare_mode_runs_both_embeddings(shared, tmp_path):
+    run_recipe(*tiny(shared, tmp_path, "compare=true", "run.name=cmp",
+                     f"collector.total_frames={2 * STEPS}"))
+    base = tmp_path / "cmp"
+    for output in ("reward_curves.png", "eval_curves.png", "comparison.md", "comparison.json"):
         assert (base / output).is_file()
     table = json.loads((base / "comparison.json").read_text())
     assert sorted(table) == ["AT-Net", "TCN"]
-    assert "| mean return |" in (base / "comparison.md").read_text()
-    # one expert video for both agents
     assert table["AT-Net"]["expert_video"] == table["TCN"]["expert_video"]
-
-    # overrides reached the components
-    run = base / "atnet"
-    cfg = OmegaConf.load(run / "config.yaml")
-    assert cfg.env.image_size == 32 and cfg.network.hidden_sizes == [16, 16]
-    saved = load_training_state(run / "checkpoint.pt")
-    # actor MLP 16-16 on 32 (embedding) + 6 (joint_pos) + 6 (joint_vel); critic also sees the action
-    shapes = {tuple(v.shape) for k, v in saved["loss"].items() if k.endswith("weight")}
-    assert {(16, 44), (16, 50)} <= shapes
-    # utd 0.5: STEPS / 2 updates per batch, from the first (random-action) batch on
-    assert saved["updates"] == 4 * STEPS // 2
-    assert out["runs"]["atnet"]["throughput"]["frames"] == 4 * STEPS
-
-    # the side-by-side video: reset frame + one per step, two square views
-    capture = cv2.VideoCapture(str(run / "eval_side_by_side.mp4"))
-    shapes = []
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        shapes.append(frame.shape)
-    assert len(shapes) == STEPS + 1 and shapes[0][1] == 2 * shapes[0][0]
-
-    # resume: the same run with a larger budget continues at the saved frame count
-    longer = f"collector.total_frames={6 * STEPS}"
-    more = ddpg_pour.main(tiny(workdir, "run.name=cmp/atnet", longer))
-    state = check_run_outputs(run, "AT-Net", 6 * STEPS)
-    assert state["updates"] == saved["updates"] + STEPS  # two more batches at utd 0.5
-    assert state["episodes"][:4] == saved["episodes"]
-    assert len(more["runs"]["atnet"]["episodes"]) == 6
-    with open(run / "metrics.csv") as f:
-        steps = [int(r["step"]) for r in csv.DictReader(f)]
-    assert steps == sorted(steps) and STEPS * 5 in steps
+    assert "| success rate (>= threshold) |" in (base / "comparison.md").read_text()
 
 
-def test_two_env_workers():
-    """collector.num_workers=2: a ParallelEnv with the embedding outside, for a few steps."""
-    net = ATNet(backbone="small", image_size=32)
-    env = make_pour_env(ATNetEmbedding(net), torch.randn(STEPS + 1, 32), image_size=32,
-                        policy_camera="third_person_0", num_beads=4, max_episode_steps=4,
-                        layout_seed=5, num_workers=2)
-    try:
-        assert env.batch_size == torch.Size([2])
-        assert isinstance(env.transform[2], ATNetEmbedding)  # in this process, not the workers
-        rollout = env.rollout(4)
-    finally:
-        env.close(raise_if_closed=False)
-    assert rollout["next", "observation"].shape == (2, 4, 44)
-    assert "pixels" not in rollout.keys(True, True)
-    assert (rollout["next", "step_count"][:, -1] == 4).all()
-    assert rollout["next", "truncated"][:, -1].all()
-    # same layout, each worker's own start pose
-    assert not torch.equal(rollout["joint_pos"][0, 0], rollout["joint_pos"][1, 0])
-    assert (rollout["next", "render_s"] > 0).all() and (rollout["next", "reward"] < 0).all()
+def test_two_env_workers(shared, tmp_path):
+    run_recipe(*tiny(shared, tmp_path, "run.name=two", "collector.num_workers=2",
+                     f"collector.frames_per_batch={2 * STEPS}", "eval.every_frames=0"))
+    state = load_training_state(tmp_path / "two" / "checkpoint.pt")
+    assert state["progress"]["frames"] == 4 * STEPS and len(state["progress"]["episodes"]) == 4
 
 
-def test_unknown_key_is_named(workdir):
+# -- input checks: a clear error before any demo or network -----------------------------------
+
+
+def checked(tmp_path: Path, *extra: str):
+    return check_inputs(load_config(CONFIG, tiny(tmp_path, tmp_path, *extra)), ["atnet"])
+
+
+def test_unknown_key_is_named(tmp_path):
     with pytest.raises(ConfigError, match="collector.total_frames"):
-        ddpg_pour.main(tiny(workdir, "collector.total_framez=10"))
+        checked(tmp_path, "collector.total_framez=10")
 
 
-def test_missing_expert_video(workdir):
+def test_unknown_reward_source_names_the_valid_ones(tmp_path):
+    with pytest.raises(ConfigError, match=r"\['embedding', 'joints', 'state'\], got 'pixels'"):
+        checked(tmp_path, "reward.source=pixels")
+
+
+@pytest.mark.parametrize("source", ["joints", "state"])
+def test_ceiling_rewards_need_a_recorded_expert(tmp_path, source):
+    with pytest.raises(ConfigError, match=f"reward.source={source}.*expert.video=null"):
+        checked(tmp_path, f"reward.source={source}", "env.layout=random",
+                f"expert.video={tmp_path}/mine.mp4")
+
+
+@pytest.mark.parametrize("value", ["yes", "1", "null"])
+def test_time_feature_must_be_a_boolean(tmp_path, value):
+    with pytest.raises(ConfigError, match="state.time_feature must be true or false"):
+        checked(tmp_path, f"state.time_feature={value}")
+
+
+def test_expert_fps_must_be_positive(tmp_path):
+    demo = write_demo(tmp_path / "d", [np.zeros((13, 32, 32, 3), np.uint8)], [{"c": 0}] * 13, {})
+    with pytest.raises(ConfigError, match="expert.fps must be a positive number"):
+        checked(tmp_path, "env.layout=random", f"expert.video={demo / 'view0.mp4'}",
+                "expert.fps=0")
+
+
+def test_missing_expert_video(tmp_path):
     with pytest.raises(ExpertVideoError, match="does not exist"):
-        ddpg_pour.main(tiny(workdir, "env.layout=random", f"expert.video={workdir}/nope.mp4"))
+        checked(tmp_path, "env.layout=random", f"expert.video={tmp_path}/nope.mp4")
 
 
-def test_unreadable_expert_video(workdir):
-    bad = workdir / "garbage.mp4"
+def test_unreadable_expert_video(tmp_path):
+    bad = tmp_path / "garbage.mp4"
     bad.write_bytes(b"this is not a video" * 10)
     with pytest.raises(ExpertVideoError, match="garbage.mp4"):
-        ddpg_pour.main(tiny(workdir, "env.layout=random", f"expert.video={bad}"))
+        checked(tmp_path, "env.layout=random", f"expert.video={bad}")
 
 
-def test_own_video_needs_a_random_layout(workdir):
+def test_own_video_needs_a_random_layout(tmp_path):
     with pytest.raises(ConfigError, match="env.layout=random"):
-        ddpg_pour.main(tiny(workdir, f"expert.video={workdir}/any.mp4"))
+        checked(tmp_path, f"expert.video={tmp_path}/any.mp4")
 
 
-def test_embedding_of_another_image_size(workdir):
-    path = workdir / "net48.pt"
+def test_embedding_of_another_image_size(tmp_path):
+    path = tmp_path / "net48.pt"
     ATNet(backbone="small", image_size=48).save(path)
-    with pytest.raises(ddpg_pour.EmbeddingMismatchError, match="48 px.*32 px"):
-        ddpg_pour.main(tiny(workdir, f"embedding.checkpoints.atnet={path}"))
+    with pytest.raises(ImageSizeError, match="48 px.*32 px"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}")
 
 
-def test_short_expert_video_warns_and_uses_its_last_frame(workdir):
-    demo = write_demo(workdir / "short", [np.full((4, 32, 32, 3), 7, np.uint8)],
+def test_embedding_of_another_architecture(tmp_path):
+    path = tmp_path / "tcn.pt"
+    TCN(backbone="small", image_size=32).save(path)
+    with pytest.raises(EmbeddingMismatchError, match="holds a TCN embedding, expected ATNet"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+
+
+def test_short_expert_video_warns_and_uses_its_last_frame(tmp_path):
+    demo = write_demo(tmp_path / "short", [np.full((4, 32, 32, 3), 7, np.uint8)],
                       [{"contact": 0}] * 4, {})
-    cfg = load_config(ddpg_pour.CONFIG, tiny(workdir, "env.layout=random",
-                                             f"expert.video={demo / 'view0.mp4'}"))
     with pytest.warns(ShortExpertVideoWarning, match=f"4 frames.*{STEPS + 1}"):
-        expert = ddpg_pour.check_inputs(cfg, ["atnet"])
+        expert = checked(tmp_path, "env.layout=random", f"expert.video={demo / 'view0.mp4'}")
     assert expert.frames.shape == (4, 32, 32, 3) and expert.joint_pos is None
 
 
-def test_expert_demo_with_mismatched_joints(workdir):
-    demo = write_demo(workdir / "badjoints", [np.zeros((5, 32, 32, 3), np.uint8)],
+def test_expert_demo_with_mismatched_joints(tmp_path):
+    demo = write_demo(tmp_path / "badjoints", [np.zeros((5, 32, 32, 3), np.uint8)],
                       [{"contact": 0}] * 5, {"joint_pos": np.zeros((3, 6)).tolist()})
     with pytest.raises(ExpertVideoError, match="joint_pos has 3 rows"):
         load_expert_video(demo, episode_steps=4)

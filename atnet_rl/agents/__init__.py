@@ -11,7 +11,9 @@
 - :mod:`~atnet_rl.agents.policy_evaluation`: deterministic evaluation, joint-trajectory
   distance, the side-by-side video.
 - :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint file.
-- :mod:`~atnet_rl.agents.throughput`: stage timers, embedding forward timer, peak memory.
+- :mod:`~atnet_rl.agents.throughput`: stage timers.
+- :mod:`~atnet_rl.agents.stages`, :mod:`~atnet_rl.agents.report`: the recipe's stages before
+  learning (input checks, demos, expert, embedding) and its outputs (eval.json, figures, report).
 """
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
@@ -52,7 +54,7 @@ from atnet_rl.agents.reward_sources import (
     alignment_target,
     check_reward_source,
 )
-from atnet_rl.agents.throughput import ForwardTimer, StageTimer, format_seconds, peak_memory_bytes
+from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 
 __all__ = [
@@ -64,7 +66,6 @@ __all__ = [
     "EvaluationResult",
     "ExpertVideo",
     "ExpertVideoError",
-    "ForwardTimer",
     "Learner",
     "Progress",
     "SeededEpisodes",
@@ -85,7 +86,6 @@ __all__ = [
     "make_critic",
     "make_exploration_policy",
     "make_pour_env",
-    "peak_memory_bytes",
     "read_video_frames",
     "record_expert_demo",
     "save_training_state",

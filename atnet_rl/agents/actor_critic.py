@@ -46,11 +46,20 @@ def _activation(name: str) -> type[nn.Module]:
     return _ACTIVATIONS[name]
 
 
+def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str,
+         layer_norm: bool) -> MLP:
+    norm = {"norm_class": nn.LayerNorm,
+            "norm_kwargs": [{"normalized_shape": width} for width in hidden_sizes]}
+    return MLP(in_features=in_features, out_features=out_features, num_cells=list(hidden_sizes),
+               activation_class=_activation(activation), **(norm if layer_norm else {}))
+
+
 def make_actor(
     observation_dim: int,
     action_spec: TensorSpec,
     hidden_sizes: Sequence[int] = (256, 256),
     activation: str = "relu",
+    layer_norm: bool = False,
 ) -> TensorDictSequential:
     """The deterministic policy ``observation -> action`` bounded by ``action_spec``.
 
@@ -59,13 +68,11 @@ def make_actor(
         action_spec (TensorSpec): the env's (unbatched) bounded action spec.
         hidden_sizes (sequence of int): MLP hidden widths. Defaults to ``(256, 256)``.
         activation (str): ``"relu"``, ``"tanh"`` or ``"elu"``. Defaults to ``"relu"``.
+        layer_norm (bool): a LayerNorm after every hidden layer (before the activation), which
+            keeps the features' scale fixed while the inputs' statistics drift. Defaults to
+            ``False``.
     """
-    net = MLP(
-        in_features=observation_dim,
-        out_features=action_spec.shape[-1],
-        num_cells=list(hidden_sizes),
-        activation_class=_activation(activation),
-    )
+    net = _mlp(observation_dim, action_spec.shape[-1], hidden_sizes, activation, layer_norm)
     return TensorDictSequential(
         TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
@@ -77,6 +84,7 @@ def make_critic(
     action_dim: int,
     hidden_sizes: Sequence[int] = (256, 256),
     activation: str = "relu",
+    layer_norm: bool = False,
 ) -> ValueOperator:
     """The Q function ``(observation, action) -> state_action_value``.
 
@@ -85,13 +93,9 @@ def make_critic(
         action_dim (int): width of the action.
         hidden_sizes (sequence of int): MLP hidden widths. Defaults to ``(256, 256)``.
         activation (str): ``"relu"``, ``"tanh"`` or ``"elu"``. Defaults to ``"relu"``.
+        layer_norm (bool): see :func:`make_actor`. Defaults to ``False``.
     """
-    net = MLP(
-        in_features=observation_dim + action_dim,
-        out_features=1,
-        num_cells=list(hidden_sizes),
-        activation_class=_activation(activation),
-    )
+    net = _mlp(observation_dim + action_dim, 1, hidden_sizes, activation, layer_norm)
     return ValueOperator(net, in_keys=[OBSERVATION_KEY, "action"])
 
 

@@ -25,13 +25,14 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.data import TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer, TensorSpec
 from torchrl.envs import EnvBase
-from torchrl.objectives import DDPGLoss, SoftUpdate
+from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+LOSS_KINDS = ("ddpg", "td3")
 
 
 def forced_per_update(frames_per_batch: int, updates_per_batch: int) -> int:
@@ -60,18 +61,27 @@ def make_collector(
 class Learner:
     """DDPG's update: critic regression, then the actor, then the targets and the priorities.
 
+    ``kind="td3"`` swaps in TorchRL's :class:`~torchrl.objectives.TD3Loss` (Fujimoto et al. 2018:
+    two critics and the smaller of their targets, noise on the target action, the actor updated
+    every ``policy_delay`` updates); the rest of the update is the same.
+
     Args:
         actor, critic: from :func:`atnet_rl.agents.make_actor` / :func:`make_critic`.
+        action_spec: the env's action spec (``td3``'s target noise is clipped to it).
+        kind: ``"ddpg"`` (the paper's) or ``"td3"``.
         gamma: discount.
         loss_function: the critic's regression loss (``l2``, ``l1``, ``smooth_l1``).
         target_update_eps: :class:`~torchrl.objectives.SoftUpdate`'s ``eps`` (target <- eps *
             target + (1 - eps) * online).
         lr_actor, lr_critic, weight_decay: Adam's.
         max_grad_norm: gradient clipping per network; 0 turns it off.
+        policy_noise, noise_clip, policy_delay: ``td3`` only.
     """
 
     actor: TensorDictSequential
     critic: TensorDictModule
+    action_spec: TensorSpec | None = None
+    kind: str = "ddpg"
     gamma: float = 0.99
     loss_function: str = "l2"
     target_update_eps: float = 0.995
@@ -79,6 +89,9 @@ class Learner:
     lr_critic: float = 1e-3
     weight_decay: float = 0.0
     max_grad_norm: float = 10.0
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
     updates: int = 0
     loss: DDPGLoss = field(init=False)
 
@@ -87,8 +100,18 @@ class Learner:
             raise ValueError(
                 f"loss_function must be one of {LOSS_FUNCTIONS}, got {self.loss_function!r}"
             )
-        self.loss = DDPGLoss(self.actor, self.critic, loss_function=self.loss_function,
-                             delay_actor=True, delay_value=True)
+        if self.kind not in LOSS_KINDS:
+            raise ValueError(f"loss kind must be one of {LOSS_KINDS}, got {self.kind!r}")
+        if self.kind == "ddpg":
+            self.loss = DDPGLoss(self.actor, self.critic, loss_function=self.loss_function,
+                                 delay_actor=True, delay_value=True)
+            critic_params = self.loss.value_network_params
+        else:
+            self.loss = TD3Loss(self.actor, self.critic, action_spec=self.action_spec,
+                                num_qvalue_nets=2, policy_noise=self.policy_noise,
+                                noise_clip=self.noise_clip, loss_function=self.loss_function,
+                                delay_actor=True, delay_qvalue=True)
+            critic_params = self.loss.qvalue_network_params
         self.loss.make_value_estimator(gamma=self.gamma)
         self.target_update = SoftUpdate(self.loss, eps=self.target_update_eps)
         self.optim_actor = torch.optim.Adam(
@@ -96,9 +119,25 @@ class Learner:
             weight_decay=self.weight_decay,
         )
         self.optim_critic = torch.optim.Adam(
-            self.loss.value_network_params.flatten_keys().values(), lr=self.lr_critic,
+            critic_params.flatten_keys().values(), lr=self.lr_critic,
             weight_decay=self.weight_decay,
         )
+
+    def _losses(self, batch: TensorDictBase, actor_step: bool) -> tuple[torch.Tensor, ...]:
+        if self.kind == "ddpg":
+            value_loss, _ = self.loss.loss_value(batch)  # writes "td_error" into batch
+            self._step(self.optim_critic, value_loss)
+            actor_loss, _ = self.loss.loss_actor(batch)
+            self._step(self.optim_actor, actor_loss)
+            return value_loss, actor_loss
+        value_loss, metadata = self.loss.value_loss(batch)
+        batch.set("td_error", metadata["td_error"].max(0)[0])  # what TD3Loss.forward writes
+        self._step(self.optim_critic, value_loss)
+        actor_loss = torch.zeros(())
+        if actor_step:
+            actor_loss, _ = self.loss.actor_loss(batch)
+            self._step(self.optim_actor, actor_loss)
+        return value_loss, actor_loss
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
         optimizer.zero_grad()
@@ -111,12 +150,10 @@ class Learner:
     def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
         """``count`` updates on batches of ``buffer``; returns the mean losses."""
         value_total = actor_total = 0.0
-        for _ in range(count):
+        for k in range(count):
             batch = buffer.sample()
-            value_loss, _ = self.loss.loss_value(batch)  # writes "td_error" into batch
-            self._step(self.optim_critic, value_loss)
-            actor_loss, _ = self.loss.loss_actor(batch)
-            self._step(self.optim_actor, actor_loss)
+            actor_step = (self.updates + k) % self.policy_delay == 0
+            value_loss, actor_loss = self._losses(batch, actor_step)
             self.target_update.step()
             buffer.update_tensordict_priority(batch)
             value_total += value_loss.item()

@@ -48,6 +48,7 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import default_info_dict_reader
 
 from atnet_rl.agents.reward_sources import AlignmentTarget
+from atnet_rl.nets import check_image_size
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
 
 EMBEDDING_KEY = "atnet_embedding"
@@ -56,8 +57,9 @@ PAPER_STATE_KEYS = (EMBEDDING_KEY, "joint_pos", "joint_vel")
 TASK_STATE_WIDTH = 7  # envs.TASK_STATE_NAMES
 WORKER_SEED_STRIDE = 1_000_000  # episode seeds of ParallelEnv worker i: seed + i * stride + k
 # Entries the replay buffer does not need: the state is in "observation" (the reward source's
-# entry stays out too: rewards are computed once, at collection).
-NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, *PAPER_STATE_KEYS)
+# entry stays out too: rewards are computed once, at collection), and the collector's trajectory
+# ids restart with every collector, so a resumed run would store other ones.
+NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, "collector", *PAPER_STATE_KEYS)
 
 
 def state_keys(time_feature: bool) -> tuple[str, ...]:
@@ -172,6 +174,7 @@ def make_pour_env(
     seed: int | None = None,
     first_episode: int = 0,
     time_feature: bool = True,
+    time_frequencies: int = 0,
     terminate_on_failure: bool = False,
     num_workers: int = 1,
     reward_scale: float = 1.0,
@@ -192,6 +195,8 @@ def make_pour_env(
         first_episode (int): the index of each worker's first episode (resume).
         time_feature (bool): put ``t / max_episode_steps`` in the state. Defaults to ``True``;
             ``False`` is the paper's state exactly.
+        time_frequencies (int): sin/cos pairs of the time feature
+            (:class:`~atnet_rl.transforms.TimeFeature`'s ``frequencies``).
         num_workers (int): ``1``: the env in this process; ``n > 1``: a
             :class:`~torchrl.envs.ParallelEnv` of ``n`` worker processes (batch size ``[n]``)
             with every transform in this process.
@@ -199,14 +204,9 @@ def make_pour_env(
             :class:`ExpertAlignmentReward`.
 
     Raises:
-        ValueError: the embedding network's image size is not the camera's ``image_size``.
+        atnet_rl.nets.ImageSizeError: the embedding network's image size is not the camera's.
     """
-    if embedding.image_size != image_size:
-        raise ValueError(
-            f"the embedding network takes {embedding.image_size} px images but the env camera "
-            f"renders {image_size} px (env.image_size); train or pick an embedding for "
-            f"{image_size} px, or set env.image_size={embedding.image_size}"
-        )
+    check_image_size(embedding.image_size, image_size, "the env camera", "env.image_size")
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     make = functools.partial(
@@ -228,7 +228,8 @@ def make_pour_env(
         InitTracker(),
         StepCounter(max_episode_steps),
         embedding,
-        *([TimeFeature(max_episode_steps, out_key=TIME_KEY)] if time_feature else []),
+        *([TimeFeature(max_episode_steps, out_key=TIME_KEY, frequencies=time_frequencies)]
+          if time_feature else []),
         ExpertAlignmentReward(
             target.trajectory,
             in_key=target.key,

@@ -21,7 +21,6 @@ Examples:
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,8 @@ import tqdm
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from atnet_rl.files import atomic_path
 
 
 def joint_trajectory_distance(agent: np.ndarray, expert: np.ndarray) -> float:
@@ -183,23 +184,19 @@ def write_side_by_side_video(
     index = np.minimum(np.arange(len(agent_frames)), len(expert_frames) - 1)
     video = np.concatenate([agent_frames, expert_frames[index]], axis=2)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
-    os.close(fd)
-    writer = cv2.VideoWriter(
-        tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (video.shape[2], video.shape[1])
-    )
-    if not writer.isOpened():
-        os.unlink(tmp)
-        raise RuntimeError(f"OpenCV cannot open an mp4v writer for {tmp}")
     scale = 0.6 * height / 256
-    for frame in video:
-        bgr = np.ascontiguousarray(frame[..., ::-1])
-        for k, label in enumerate(labels):
-            x = k * agent_frames.shape[2]
-            cv2.putText(bgr, label, (x + 4, int(22 * height / 256)), cv2.FONT_HERSHEY_SIMPLEX,
-                        scale, (255, 255, 255), 1, cv2.LINE_AA)
-        writer.write(bgr)
-    writer.release()
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        writer = cv2.VideoWriter(
+            str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (video.shape[2], video.shape[1])
+        )
+        if not writer.isOpened():
+            raise RuntimeError(f"OpenCV cannot open an mp4v writer for {tmp}")
+        for frame in video:
+            bgr = np.ascontiguousarray(frame[..., ::-1])
+            for k, label in enumerate(labels):
+                x = k * agent_frames.shape[2]
+                cv2.putText(bgr, label, (x + 4, int(22 * height / 256)), cv2.FONT_HERSHEY_SIMPLEX,
+                            scale, (255, 255, 255), 1, cv2.LINE_AA)
+            writer.write(bgr)
+        writer.release()
     return path

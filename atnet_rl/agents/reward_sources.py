@@ -13,7 +13,7 @@ source           entry compared      expert trajectory
                                       source cup middle, its tilt, fractions of beads in the
                                       source cup, in the target, spilled; each part divided by
                                       ``envs.TASK_STATE_SCALE`` so that 5 cm, 20 degrees and a
-                                      quarter of the beads count alike
+                                      tenth of the beads count alike
 ===============  ==================  =============================================================
 
 ``joints`` and ``state`` are what a perfect embedding could give: one that maps a frame to exactly
@@ -83,6 +83,9 @@ def expert_task_state(expert: ExpertVideo) -> np.ndarray:
             "by atnet_rl.agents.record_expert_demo"
         )
     state = np.asarray(meta["task_state"], dtype=np.float64)
+    timing = expert.timing
+    if timing is not None and state.ndim == 2 and len(state) > timing.source_indices.max():
+        state = state[timing.source_indices]  # the rows of the frames kept (resampled in time)
     if state.ndim != 2 or len(state) != len(expert.frames):
         raise ExpertVideoError(
             f"{meta_path}: task_state has shape {state.shape}, expected one row per video frame "

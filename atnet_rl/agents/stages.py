@@ -17,34 +17,27 @@ from omegaconf import DictConfig
 from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.config import ConfigError
-from atnet_rl.nets import EmbeddingNet, load_embedding_net
+from atnet_rl.nets import EmbeddingNet, architecture_class, check_image_size, load_embedding_net
 
-ARCHITECTURES = {"atnet": "ATNet", "tcn": "TCN"}  # config name -> EmbeddingNet.architecture
-LABELS = {"atnet": "AT-Net", "tcn": "TCN"}
+ARCHITECTURES = ("atnet", "tcn")  # the config's names (atnet_rl.nets.architecture_class)
+LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
 class EmbeddingMismatchError(ValueError):
-    """The embedding checkpoint does not fit the env (image size) or the asked architecture."""
-
-
-def architecture_name(net: EmbeddingNet) -> str:
-    """The config name (``atnet`` / ``tcn``) of ``net``'s architecture."""
-    return next(k for k, v in ARCHITECTURES.items() if v == net.architecture)
+    """The embedding checkpoint holds another architecture than the one asked for."""
 
 
 def check_embedding(net: EmbeddingNet, architecture: str, image_size: int, source: str) -> None:
-    """Raises :class:`EmbeddingMismatchError` unless ``net`` is ``architecture`` at that size."""
-    if net.architecture != ARCHITECTURES[architecture]:
+    """Raises unless ``net`` is ``architecture`` (:class:`EmbeddingMismatchError`) built for the
+    env camera's ``image_size`` (:class:`atnet_rl.nets.ImageSizeError`)."""
+    expected = architecture_class(architecture).architecture
+    if net.architecture != expected:
         raise EmbeddingMismatchError(
-            f"{source} holds a {net.architecture} embedding, expected "
-            f"{ARCHITECTURES[architecture]} (embedding.architecture={architecture})"
+            f"{source} holds a {net.architecture} embedding, expected {expected} "
+            f"(embedding.architecture={architecture})"
         )
-    if net.image_size != image_size:
-        raise EmbeddingMismatchError(
-            f"{source} was trained on {net.image_size} px images but the env camera renders "
-            f"{image_size} px (env.image_size={image_size}); use a checkpoint trained at "
-            f"{image_size} px or set env.image_size={net.image_size}"
-        )
+    check_image_size(net.image_size, image_size, f"the env camera (checkpoint {source})",
+                     "env.image_size")
 
 
 def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo | None:
@@ -93,7 +86,10 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             check_embedding(load_embedding_net(path), name, cfg.env.image_size, str(path))
     if cfg.expert.video is None:
         return None
-    return load_expert_video(cfg.expert.video, cfg.env.max_episode_steps)
+    if cfg.expert.fps is not None and not float(cfg.expert.fps) > 0:
+        raise ConfigError(f"expert.fps must be a positive number, got {cfg.expert.fps!r}")
+    return load_expert_video(cfg.expert.video, cfg.env.max_episode_steps,
+                             image_size=cfg.env.image_size, fps=cfg.expert.fps)
 
 
 def ensure_demos(cfg: DictConfig) -> Path:
@@ -126,7 +122,7 @@ def ensure_expert(cfg: DictConfig, dataset: Path, user_video: ExpertVideo | None
     demo of the embedding's dataset uses (the embedding never trained on it)."""
     steps, size = cfg.env.max_episode_steps, cfg.env.image_size
     if user_video is not None:
-        return load_expert_video(user_video.source, steps, image_size=size)
+        return user_video
     seed = cfg.expert.seed
     if seed in dataset_seeds(dataset):
         raise ConfigError(

@@ -1,15 +1,16 @@
 """The agent's checkpoint: everything a killed DDPG run needs to continue where it stopped.
 
-One file, written atomically (:func:`atnet_rl.nets.write_atomic`: temp file + rename), read with
-``torch.load(weights_only=True)``. It holds the loss module's state (actor, critic and both target
-networks), the exploration noise's annealing state, both optimisers, the replay buffer (storage
-and priorities: a few hundred bytes per transition, since it holds embeddings and joint states,
-not frames), the frame and update counters, the per-episode history and the RNG state.
+One file, written atomically (:func:`atnet_rl.files.torch_save`: temp file + rename), read with
+``torch.load(weights_only=True)``. :class:`atnet_rl.agents.TrainingCheckpoint` puts into it the
+learner (actor, critic, both target networks, both optimisers), the exploration noise's annealing
+state, the best actor so far, the counters and histories, torch's RNG state and the name of the
+replay buffer's directory (storage, priorities and the CER queue: a few hundred bytes per
+transition, since it holds embeddings and joint states, not frames).
 
-What a resumed run does not restore: the episode that was running when the checkpoint was
-written (the env restarts from a reset; its transitions so far are in the buffer), and the
-collector's internal RNG stream, which is reseeded from ``seed + collected_frames``. A resumed
-run is therefore the same run up to the checkpoint, not bit-identical afterwards.
+The recipe checkpoints after the learning of a collector batch. When ``frames_per_batch`` is a
+multiple of ``num_workers * max_episode_steps`` (the default) that is an episode boundary, and
+since episode ``k`` of a worker is seeded by ``k`` alone (:class:`~atnet_rl.agents.SeededEpisodes`),
+a resumed run collects, samples and learns exactly what the uninterrupted run would have.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 
 import torch
 
-from atnet_rl.nets import write_atomic
+from atnet_rl.files import torch_save
 
 FORMAT_VERSION = 2  # 2: learner/progress/best_actor parts, the replay queue
 
@@ -29,7 +30,7 @@ def save_training_state(path: str | os.PathLike, **state: Any) -> Path:
     """Writes ``state`` (plain containers of tensors and numbers) atomically to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic({"format_version": FORMAT_VERSION, **state}, path)
+    torch_save({"format_version": FORMAT_VERSION, **state}, path)
     return path
 
 

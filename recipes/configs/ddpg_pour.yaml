@@ -29,6 +29,8 @@ state:
   time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
                             # (expert frame t), so without it the MDP is not Markov (Pardo et al. 2018);
                             # false: the paper's state exactly (embedding, joint angles, joint velocities)
+  time_frequencies: 0       # also sin/cos(pi k t/T), k = 1..K, in the state: a sharp function of time is
+                            # easier to fit from a Fourier encoding than from t/T alone
 
 demos:
   root: runs/datasets/ddpg_pour  # where the embedding's demo dataset is recorded (reused when present)
@@ -78,13 +80,19 @@ buffer:
   eps: 1.0e-6               # added to the priority so none is zero
 
 loss:
+  kind: ddpg                # ddpg (the paper's) | td3 (two critics, target action noise, delayed actor)
+  policy_noise: 0.2         # td3: std of the noise on the target action
+  noise_clip: 0.5           # td3: that noise is clipped to +-noise_clip
+  policy_delay: 2           # td3: one actor update every so many critic updates
   gamma: 0.99               # discount (paper)
+  n_steps: 1                # n-step TD targets (1: DDPG's one-step target)
   loss_function: l2         # critic regression loss: l2 | l1 | smooth_l1
   target_update_eps: 0.995  # SoftUpdate: target <- eps * target + (1 - eps) * online
 
 network:
   hidden_sizes: [256, 256]  # actor and critic MLP widths
   activation: relu          # relu | tanh | elu
+  layer_norm: false         # LayerNorm after every hidden layer of actor and critic
 
 exploration:
   kind: ou                  # ou (Ornstein-Uhlenbeck, the DDPG paper's) | gaussian

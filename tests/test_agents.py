@@ -1,0 +1,251 @@
+"""atnet_rl.agents and the time feature: specs on real envs, reward sources on constructed cases,
+seeded episodes, the learner's pieces and the evaluation summary."""
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+import envs
+from atnet_rl.agents import (
+    BestActor,
+    EvaluationResult,
+    ExpertVideo,
+    ExpertVideoError,
+    alignment_target,
+    check_reward_source,
+    forced_per_update,
+    make_actor,
+    make_exploration_policy,
+    make_pour_env,
+    state_keys,
+)
+from atnet_rl.agents.imitation_env import SeededEpisodes
+from atnet_rl.data import write_demo
+from atnet_rl.nets import ATNet
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
+
+
+class CounterEnv(EnvBase):
+    """A one-number env of our own: the observation is the sum of the actions so far."""
+
+    def __init__(self):
+        super().__init__(batch_size=())
+        self.observation_spec = Composite(observation=Unbounded(shape=(1,)))
+        self.action_spec = Bounded(-1.0, 1.0, shape=(1,))
+        self.reward_spec = Unbounded(shape=(1,))
+
+    def _reset(self, tensordict):
+        return TensorDict(observation=torch.zeros(1))
+
+    def _step(self, tensordict):
+        observation = tensordict["observation"] + tensordict["action"]
+        return TensorDict(observation=observation, reward=-observation.abs(),
+                          done=torch.zeros(1, dtype=torch.bool),
+                          terminated=torch.zeros(1, dtype=torch.bool))
+
+    def _set_seed(self, seed):
+        return seed
+
+
+@pytest.mark.parametrize("frequencies", [0, 2])
+def test_time_feature_specs_and_values_on_an_env_of_our_own(frequencies):
+    transforms = Compose(StepCounter(5), TimeFeature(5, frequencies=frequencies))
+    env = TransformedEnv(CounterEnv(), transforms)
+    check_env_specs(env)
+    rollout = env.rollout(7, break_when_any_done=False)
+    tau = torch.tensor([0, 1, 2, 3, 4, 0, 1]) / 5
+    assert torch.allclose(rollout["time_feature"][:, 0], tau)
+    assert torch.allclose(rollout["next", "time_feature"][:, 0], torch.tensor(
+        [1, 2, 3, 4, 5, 1, 2]) / 5)
+    assert rollout["time_feature"].shape == (7, 1 + 2 * frequencies)
+    if frequencies:
+        angle = torch.pi * 2 * tau  # k = 2
+        assert torch.allclose(rollout["time_feature"][:, 2], angle.sin(), atol=1e-6)
+        assert torch.allclose(rollout["time_feature"][:, 4], angle.cos(), atol=1e-6)
+
+
+def test_time_feature_saturates_past_max_steps():
+    feature = TimeFeature(max_steps=4)
+    out = feature._call(TensorDict(step_count=torch.tensor([[2], [4], [9]])))
+    assert out["time_feature"].squeeze(-1).tolist() == [0.5, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True])
+def test_time_feature_rejects_a_bad_max_steps(bad):
+    with pytest.raises(ValueError, match="max_steps must be an int >= 1"):
+        TimeFeature(bad)
+
+
+def test_time_feature_needs_a_step_counter():
+    with pytest.raises(KeyError, match="add torchrl.envs.StepCounter"):
+        _ = TransformedEnv(CounterEnv(), TimeFeature(5)).observation_spec
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.manual_seed(0)
+    return ATNet(backbone="small", image_size=32).eval()
+
+
+@pytest.mark.parametrize(("time_feature", "width"), [(True, 45), (False, 44)])
+def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, width):
+    video = ExpertVideo(np.zeros((5, 32, 32, 3), np.uint8), np.zeros((5, 6)), envs.__path__[0])
+    target = alignment_target("joints", video)
+    env = make_pour_env(ATNetEmbedding(net), target, image_size=32, policy_camera="third_person_0",
+                        num_beads=4, max_episode_steps=4, layout_seed=5, seed=3,
+                        time_feature=time_feature)
+    try:
+        check_env_specs(env)
+        rollout = env.rollout(4)
+    finally:
+        env.close()
+    assert rollout["observation"].shape == (4, width)
+    assert state_keys(time_feature)[-1] == ("time_feature" if time_feature else "joint_vel")
+    if time_feature:
+        assert rollout["observation"][:, -1].tolist() == [0.0, 0.25, 0.5, 0.75]
+    # the joints reward: minus the distance of the joint angles to the (all-zero) expert's
+    assert torch.allclose(rollout["next", "reward"].squeeze(-1),
+                          -rollout["next", "joint_pos"].norm(dim=-1))
+
+
+# -- reward sources: the expert's own trajectory scores 0, one step late exactly the definition --
+
+
+def expert_demo(tmp_path, frames: int = 6, seed: int = 0) -> ExpertVideo:
+    rng = np.random.default_rng(seed)
+    meta = {"joint_pos": rng.normal(size=(frames, 6)).tolist(),
+            "task_state": rng.normal(size=(frames, 7)).tolist()}
+    images = rng.integers(0, 256, size=(frames, 32, 32, 3), dtype=np.uint8)
+    directory = write_demo(tmp_path / f"expert{seed}", [images], [{"c": 0}] * frames, meta)
+    from atnet_rl.agents import load_expert_video
+
+    return load_expert_video(directory, frames - 1)
+
+
+def rewards_along(reward: ExpertAlignmentReward, key: str, values: torch.Tensor) -> torch.Tensor:
+    steps = torch.arange(len(values)).unsqueeze(-1)
+    out = reward(TensorDict(next=TensorDict({key: values, "step_count": steps}, [len(values)])))
+    return out["next", "reward"].squeeze(-1)
+
+
+@pytest.mark.parametrize("source", ["joints", "state"])
+@pytest.mark.parametrize("normalize", [False, True])
+def test_ceiling_rewards_on_constructed_trajectories(tmp_path, source, normalize):
+    expert = expert_demo(tmp_path)
+    target = alignment_target(source, expert)
+    reward = ExpertAlignmentReward(target.trajectory, in_key=target.key, scale=0.5,
+                                   normalize=normalize, weights=target.weights)
+    trajectory = target.trajectory
+    assert rewards_along(reward, target.key, trajectory).abs().max() == 0
+    weights = torch.ones(trajectory.shape[-1]) if target.weights is None else target.weights
+    if source == "state":
+        assert torch.allclose(weights, torch.as_tensor(1 / envs.TASK_STATE_SCALE).float())
+    late = torch.cat([trajectory[:1], trajectory[:-1]])  # step t shows the expert's t - 1
+    expected = -0.5 * ((late - trajectory) * weights).norm(dim=-1)
+    if normalize:
+        expected /= ((trajectory[1:] - trajectory[:-1]) * weights).norm(dim=-1).mean()
+    assert torch.allclose(rewards_along(reward, target.key, late), expected)
+    assert expected[0] == 0 and (expected[1:] < 0).all()
+
+
+def test_embedding_reward_of_the_expert_frames_is_zero(tmp_path, net):
+    expert = expert_demo(tmp_path)
+    embedding = ATNetEmbedding(net)
+    target = alignment_target("embedding", expert, embedding)
+    assert target.key == "atnet_embedding" and target.trajectory.shape == (6, net.embedding_dim)
+    reward = ExpertAlignmentReward(target.trajectory, in_key=target.key)
+    own = torch.stack([embedding.embed(torch.as_tensor(f)[None])[0] for f in expert.frames])
+    assert rewards_along(reward, target.key, own).abs().max() < 1e-4
+
+
+def test_reward_source_errors(tmp_path):
+    with pytest.raises(ValueError, match=r"one of \['embedding', 'joints', 'state'\]"):
+        check_reward_source("beads", user_video=False)
+    with pytest.raises(ValueError, match="expert.video does not have"):
+        check_reward_source("state", user_video=True)
+    check_reward_source("embedding", user_video=True)
+    bare = ExpertVideo(np.zeros((3, 32, 32, 3), np.uint8), None, tmp_path)
+    with pytest.raises(ExpertVideoError, match="no joint_pos"):
+        alignment_target("joints", bare)
+    with pytest.raises(ExpertVideoError, match="no task_state"):
+        alignment_target("state", bare)
+    with pytest.raises(ValueError, match="needs the embedding transform"):
+        alignment_target("embedding", bare)
+
+
+def test_weights_must_fit_the_trajectory():
+    with pytest.raises(ValueError, match="weights must be 2 positive numbers"):
+        ExpertAlignmentReward(torch.zeros(3, 2), weights=torch.tensor([1.0, 0.0]))
+
+
+# -- seeded episodes: episode k depends on k alone ---------------------------------------------
+
+
+def start_poses(seed: int, first_episode: int, episodes: int) -> list[np.ndarray]:
+    env = SeededEpisodes(envs.PourEnv(image_size=16, num_beads=2), seed=seed, layout_seed=7,
+                         first_episode=first_episode)
+    try:
+        return [env.reset()[0]["joint_pos"] for _ in range(episodes)]
+    finally:
+        env.close()
+
+
+def test_episode_k_starts_the_same_whatever_came_before():
+    poses = start_poses(seed=11, first_episode=0, episodes=3)
+    assert all(not np.array_equal(poses[0], p) for p in poses[1:])
+    resumed = start_poses(seed=11, first_episode=2, episodes=1)
+    np.testing.assert_array_equal(resumed[0], poses[2])
+    np.testing.assert_array_equal(start_poses(seed=11, first_episode=0, episodes=1)[0], poses[0])
+
+
+# -- the learner's pieces and the evaluation summary -------------------------------------------
+
+
+@given(frames=st.integers(1, 400), updates=st.integers(1, 400))
+@settings(max_examples=60, deadline=None)
+def test_forced_per_update_covers_every_new_transition(frames, updates):
+    forced = forced_per_update(frames, updates)
+    assert forced * updates >= frames
+    assume(frames >= updates)
+    assert (forced - 1) * updates < frames  # and no more than needed
+
+
+def test_best_actor_keeps_the_highest_score_and_a_copy_of_its_weights():
+    actor = make_actor(3, Bounded(-1.0, 1.0, shape=(2,)), hidden_sizes=(4,))
+    best = BestActor()
+    assert best.offer(actor, -5.0, 100)
+    saved = {k: v.clone() for k, v in actor.state_dict().items()}
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(1.0)
+    assert not best.offer(actor, -6.0, 200) and not best.offer(actor, -5.0, 300)
+    assert best.frames == 100
+    assert all(torch.equal(best.weights[k], v) for k, v in saved.items())
+    assert best.offer(actor, -4.0, 400) and best.frames == 400
+
+
+def test_evaluation_summary_on_constructed_episodes():
+    result = EvaluationResult(returns=[-3.0, -1.0], beads_in_target=[0.7, 0.69],
+                              joint_distances=[0.5, 1.5], success_threshold=0.7)
+    summary = result.summary()
+    assert summary["success_rate"] == 0.5 and summary["mean_return"] == -2.0
+    assert summary["mean_beads_in_target"] == pytest.approx(0.695)
+    assert summary["mean_joint_distance"] == 1.0
+
+
+def test_exploration_anneals_from_sigma_to_sigma_end():
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    policy = make_exploration_policy(make_actor(3, spec, hidden_sizes=(4,)), spec, kind="gaussian",
+                                     sigma=0.4, sigma_end=0.1, annealing_frames=100)
+    noise = policy[-1]
+    assert noise.sigma.item() == pytest.approx(1.0)
+    noise.step(50)
+    assert noise.sigma.item() == pytest.approx(0.625)
+    noise.step(100)
+    assert noise.sigma.item() == pytest.approx(0.25)  # sigma_end / sigma, times the std 0.4
