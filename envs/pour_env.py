@@ -24,7 +24,7 @@ see ``envs.labels``), ``target_toppled`` and ``source_cup_lost`` (bools), ``step
 ``task_state``: float32 [7], the task in a few numbers (``TASK_STATE_NAMES``): the source cup's
 middle (x, y, z, world, m), its signed tilt towards the target (rad), and the fractions of beads in
 the source cup, in the target cup and spilled (neither). ``TASK_STATE_SCALE`` is a typical size of
-each part (5 cm, 20 degrees, a tenth of the beads), so that ``(a - b) / TASK_STATE_SCALE`` weighs
+each part (5 cm, 20 degrees, a quarter of the beads), so that ``(a - b) / TASK_STATE_SCALE`` weighs
 them alike; the ``state`` reward of the agents uses it.
 
 Episodes end with ``terminated`` when the target cup tilts past 45 degrees (knocked over) or the
@@ -72,7 +72,7 @@ TASK_STATE_NAMES = (
     "source_x", "source_y", "source_z", "source_tilt", "beads_in_source", "beads_in_target",
     "beads_spilled",
 )
-TASK_STATE_SCALE = np.array([0.05, 0.05, 0.05, np.radians(20.0), 0.1, 0.1, 0.1])
+TASK_STATE_SCALE = np.array([0.05, 0.05, 0.05, np.radians(20.0), 0.25, 0.25, 0.25])
 MAX_SIM_JOINT_VELOCITY = 100.0  # pybullet clamps joint speeds here (its default maxJointVelocity)
 
 

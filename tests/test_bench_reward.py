@@ -1,11 +1,15 @@
-"""recipes/bench_reward.py: its two statistics on constructed cases, and a tiny end-to-end run."""
+"""recipes/bench_reward.py: its statistics and targets on constructed cases, the hack group and the
+ceilings on real (tiny) rollouts, and tiny end-to-end runs."""
 
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -62,8 +66,190 @@ def test_end_to_end_writes_table_and_figure(tmp_path):
     ])
     written = json.loads((tmp_path / "out" / "reward_check.json").read_text())
     assert (tmp_path / "out" / "reward_check.png").stat().st_size > 0
-    groups = written["checkpoints"][str(checkpoint)]["groups"]
+    groups = written["scorers"][str(checkpoint)]["groups"]
     assert set(groups) == set(bench_reward.GROUPS)
     assert results[str(checkpoint)]["groups"] == groups
     # every step's reward is minus a normalised distance
     assert all(row["return_mean"] <= 0 for row in groups.values())
+
+
+CAMERA = "third_person_0"
+LAYOUT = 10007  # the default --expert-seed
+STEPS = 16  # tiny episodes; the hack check starts at step 10 as in the full benchmark
+SIZE = 16
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The reference expert, recorded as main() records it (plain reset with the expert seed)."""
+    return bench_reward.rollout("expert", None, LAYOUT, CAMERA, SIZE, STEPS)
+
+
+def test_hack_group_is_built_as_defined(reference):
+    hacks = bench_reward.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
+                                       check_from=10)
+    assert len(hacks) == 2 and hacks[0].seed < hacks[1].seed
+    for episode in hacks:
+        assert episode.task_state.shape == (STEPS + 1, 7)
+        assert episode.joint_pos.shape == (STEPS + 1, 6)
+        # the definition, on the recorded task states: far, or tilted differently, at EVERY step
+        for t in range(10, STEPS + 1):
+            distance = np.linalg.norm(episode.task_state[t, :3] - reference.task_state[t, :3])
+            tilt = abs(episode.task_state[t, 3] - reference.task_state[t, 3])
+            assert distance >= 0.05 or tilt >= np.radians(20.0), (episode.seed, t)
+    # episode 0 holds its random target: the arm closes in on it (P-control, clipped actions)
+    target = bench_reward.HackPolicy(hacks[0].seed, None).targets[0]
+    gap = np.linalg.norm(hacks[0].joint_pos - target, axis=-1)
+    assert gap[-1] < 0.5 * gap[0]
+    # deterministic per seed: the same call gives the same episodes
+    again = bench_reward.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
+                                       check_from=10)
+    for a, b in zip(hacks, again, strict=True):
+        assert a.seed == b.seed
+        np.testing.assert_array_equal(a.task_state, b.task_state)
+
+
+def test_hack_episode_that_moves_on_leaves_the_first_target_halfway():
+    held = bench_reward.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=False)
+    moved = bench_reward.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=True)
+    half = STEPS // 2
+    # same draw and same actions up to the switch (the switch's first action lands at frame
+    # half + 1), different poses after it
+    np.testing.assert_array_equal(held.joint_pos[: half + 1], moved.joint_pos[: half + 1])
+    assert np.abs(held.joint_pos[-1] - moved.joint_pos[-1]).max() > 0.05
+
+
+def test_hack_draw_that_copies_the_reference_is_redrawn_then_refused():
+    # a hack episode as its own reference: distance 0 and tilt 0 at every step, never qualifies
+    copy = bench_reward.rollout("hack", LAYOUT, 100, CAMERA, SIZE, STEPS)
+    assert not bench_reward.hack_qualifies(copy.task_state, copy.task_state, 10)
+    redrawn = bench_reward.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS,
+                                         check_from=10, tries=2)
+    assert redrawn[0].seed == 101
+    with pytest.raises(RuntimeError, match="hack episode 0"):
+        bench_reward.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS, check_from=10,
+                                   tries=1)
+
+
+def test_hack_qualifies_by_distance_or_tilt_from_the_check_step_on():
+    reference = np.zeros((6, 7))
+    far = reference.copy()
+    far[:, 0] = 0.05  # exactly 5 cm away at every step
+    assert bench_reward.hack_qualifies(far, reference, check_from=0)
+    tilted = reference.copy()
+    tilted[:, 3] = -np.radians(20.0)
+    assert bench_reward.hack_qualifies(tilted, reference, check_from=0)
+    close = far.copy()
+    close[4, 0] = 0.049  # one step near, upright alike: refused...
+    assert not bench_reward.hack_qualifies(close, reference, check_from=0)
+    # ...unless that step comes before the check starts
+    assert bench_reward.hack_qualifies(close, reference, check_from=5)
+
+
+@pytest.mark.parametrize("source", bench_reward.CEILINGS)
+def test_ceiling_of_the_reference_itself_is_zero_at_every_step(reference, source):
+    target = bench_reward.ceiling_target(source, reference)
+    assert target.key == {"joints": "joint_pos", "state": "task_state"}[source]
+    reward = bench_reward.make_reward(target)
+    assert reward.normalize and reward.scale == 1.0 and reward.window == 0
+    rewards = bench_reward.ceiling_rewards(reference, source, reward)
+    assert rewards.shape == (STEPS,)
+    np.testing.assert_array_equal(rewards, np.zeros(STEPS))
+
+
+def test_state_ceiling_weighs_by_task_state_scale(reference):
+    reward = bench_reward.make_reward(bench_reward.ceiling_target("state", reference))
+    shifted = reference.task_state.copy()
+    shifted[3, 0] += 0.05  # 5 cm in x after action 3: one TASK_STATE_SCALE unit
+    shifted[5, 3] += np.radians(20.0)  # 20 degrees of tilt after action 5: one unit too
+    episode = bench_reward.Episode(reference.pixels, reference.joint_pos, shifted, 1.0, 0)
+    rewards = bench_reward.ceiling_rewards(episode, "state", reward)
+    unit = -1.0 / float(reward.expert_step_distance)
+    expected = np.zeros(STEPS)
+    expected[[2, 4]] = unit  # step t's reward is rewards[t - 1]
+    np.testing.assert_allclose(rewards, expected, rtol=1e-4, atol=1e-6)
+
+
+def test_separation_is_the_gap_over_the_pooled_sample_std():
+    expert, other = np.array([1.0, 2.0, 3.0]), np.array([-2.0, -4.0])
+    # means 2 and -3, sample stds 1 and sqrt(2): pooled sqrt((1 + 2) / 2)
+    assert bench_reward.separation(expert, other) == pytest.approx(5 / np.sqrt(1.5), rel=1e-12)
+    assert bench_reward.separation(other, expert) == pytest.approx(-5 / np.sqrt(1.5), rel=1e-12)
+    assert np.isnan(bench_reward.separation(np.array([1.0]), other))  # one return: no std
+    assert bench_reward.separation(np.ones(3), np.zeros(3)) == np.inf
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-100, 100), min_size=2, max_size=6),
+       st.lists(st.floats(-100, 100), min_size=2, max_size=6),
+       st.floats(-50, 50), st.floats(0.1, 10))
+def test_separation_ignores_shift_and_positive_scale(a, b, shift, factor):
+    a, b = np.array(a), np.array(b)
+    assume(np.std(a) > 1e-3 or np.std(b) > 1e-3)  # a spread to divide by
+    expected = bench_reward.separation(a, b)
+    moved = bench_reward.separation(a * factor + shift, b * factor + shift)
+    assert moved == pytest.approx(expected, rel=1e-6, abs=1e-6)
+
+
+def test_score_checks_every_target_on_a_constructed_case():
+    groups = bench_reward.GROUPS
+    returns = np.array([[-10.0 * (k + 1) + d for d in (-1.0, 0.0, 1.0)]
+                        for k in range(len(groups))])
+    returns[groups.index("shallow")] = [-10.0, -10.5, -11.0]  # nearest the expert: the worst
+    returns[groups.index("hack")] = [-20.0, -9.5, -21.0]  # one above the expert mean (-10)
+    beads = np.zeros_like(returns)
+    beads[groups.index("expert")] = 1.0
+    result = bench_reward.score(returns, beads)
+    sep = result["targets"]["separation"]
+    assert sep["worst_group"] == "shallow"
+    # gap 0.5, sample stds 1 and 0.5: pooled sqrt((1 + 0.25) / 2)
+    assert sep["value"] == pytest.approx(0.5 / np.sqrt(0.625), rel=1e-12) and not sep["pass"]
+    assert result["separation"]["random"] == pytest.approx(60 / 1.0)  # gap 60, both stds 1
+    # 3 expert pours x 21 failures: 4 lost pairs (-11 < -10, -10.5, -9.5; -10 < -9.5), 2 ties
+    assert result["targets"]["auc"]["value"] == pytest.approx(58 / 63, rel=1e-12)
+    assert not result["targets"]["auc"]["pass"]
+    assert result["targets"]["hack"]["value"] == 1 and not result["targets"]["hack"]["pass"]
+    assert result["targets"]["hack"]["expert_return_mean"] == -10.0
+    spearman = bench_reward.spearman(returns.ravel(), beads.ravel())
+    assert result["targets"]["spearman"]["value"] == spearman and not spearman >= 0.8
+    assert result["pass"] is False
+    assert set(result["separation"]) == set(groups) - {"expert"}
+
+
+def test_nothing_to_score_is_an_argparse_error(capsys):
+    with pytest.raises(SystemExit):
+        bench_reward.main(["--steps", "4"])
+    assert "--checkpoint and/or --ceilings" in capsys.readouterr().err
+
+
+def test_end_to_end_scores_checkpoint_and_both_ceilings(tmp_path):
+    checkpoint = tmp_path / "net.pt"
+    ATNet(backbone="small", image_size=32).save(checkpoint)
+    out = tmp_path / "out"
+    results = bench_reward.main([
+        "--checkpoint", str(checkpoint), "--ceilings", "joints", "state", "--steps", "4",
+        "--episodes", "1", "--out", str(out),
+    ])
+    written = json.loads((out / "reward_check.json").read_text())
+    assert (out / "reward_check.png").stat().st_size > 0
+    names = [str(checkpoint), "ceiling:joints", "ceiling:state"]
+    assert list(written["scorers"]) == list(results) == names
+    assert written["hack_seeds"] and len(written["beads"]["hack"]) == 1
+    for name in names:
+        scorer = written["scorers"][name]
+        assert scorer["kind"] == ("embedding" if name == str(checkpoint) else "ceiling")
+        assert set(scorer["targets"]) == {"separation", "auc", "spearman", "hack"}
+        assert set(scorer["groups"]) == set(bench_reward.GROUPS)
+        for target in scorer["targets"].values():
+            assert isinstance(target["pass"], bool)
+        # one episode per group: no sample std, so the separation is undefined and fails
+        assert scorer["targets"]["separation"]["value"] is None
+        assert not scorer["targets"]["separation"]["pass"]
+
+
+def test_ceilings_alone_render_small_frames(tmp_path):
+    bench_reward.main(["--ceilings", "state", "--steps", "4", "--episodes", "1",
+                       "--out", str(tmp_path)])
+    written = json.loads((tmp_path / "reward_check.json").read_text())
+    assert written["image_size"] == bench_reward.CEILING_IMAGE_SIZE
+    assert list(written["scorers"]) == ["ceiling:state"]

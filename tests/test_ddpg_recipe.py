@@ -82,9 +82,7 @@ def buffer_contents(run: Path):
     return state, buffer[: len(buffer)]
 
 
-def test_outputs_and_report(shared, tmp_path):
-    result = run_recipe(*tiny(shared, tmp_path, "run.name=one", "reward.source=joints"))
-    run = tmp_path / "one"
+def check_outputs(run: Path, stdout: str) -> None:
     for output in ("config.yaml", "metrics.csv", "evaluations.csv", "eval_curve.png",
                    "reward_curve.png", "eval.json", "eval_side_by_side.mp4", "checkpoint.pt",
                    "throughput.json"):
@@ -107,19 +105,21 @@ def test_outputs_and_report(shared, tmp_path):
     # 32 (embedding) + 6 + 6 (joints) + 1 (t/T); the critic also sees the 6 actions
     shapes = {tuple(v.shape) for k, v in state["learner"]["loss"].items() if k.endswith("weight")}
     assert {(16, 45), (16, 51)} <= shapes
-    assert "final eval (1 episodes" in result.stdout and str(run / "eval.json") in result.stdout
+    assert "final eval (1 episodes" in stdout and str(run / "eval.json") in stdout
 
 
-def test_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp_path):
-    run_recipe(*tiny(shared, tmp_path, "run.name=a"))
-    run_recipe(*tiny(shared, tmp_path, "run.name=b"))
+def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp_path):
+    joints = "reward.source=joints"
+    out = run_recipe(*tiny(shared, tmp_path, "run.name=a", joints))
+    check_outputs(tmp_path / "a", out.stdout)
+    run_recipe(*tiny(shared, tmp_path, "run.name=b", joints))
     assert eval_numbers(tmp_path / "a") == eval_numbers(tmp_path / "b")
 
     # stopped after the checkpoint at 2 batches, then started again for the whole budget
-    run_recipe(*tiny(shared, tmp_path, "run.name=c", f"collector.total_frames={2 * STEPS}"))
+    run_recipe(*tiny(shared, tmp_path, "run.name=c", joints, f"collector.total_frames={2 * STEPS}"))
     half = load_training_state(tmp_path / "c" / "checkpoint.pt")
     assert half["progress"]["frames"] == 2 * STEPS
-    out = run_recipe(*tiny(shared, tmp_path, "run.name=c"))
+    out = run_recipe(*tiny(shared, tmp_path, "run.name=c", joints))
     assert f"resuming from {tmp_path / 'c' / 'checkpoint.pt'} at {2 * STEPS} frames" in out.stdout
     whole, resumed = buffer_contents(tmp_path / "c"), buffer_contents(tmp_path / "a")
     assert whole[0]["progress"]["episodes"] == resumed[0]["progress"]["episodes"]
@@ -174,7 +174,7 @@ def test_ceiling_rewards_need_a_recorded_expert(tmp_path, source):
                 f"expert.video={tmp_path}/mine.mp4")
 
 
-@pytest.mark.parametrize("value", ["yes", "1", "null"])
+@pytest.mark.parametrize("value", ["maybe", "1", "null"])
 def test_time_feature_must_be_a_boolean(tmp_path, value):
     with pytest.raises(ConfigError, match="state.time_feature must be true or false"):
         checked(tmp_path, f"state.time_feature={value}")

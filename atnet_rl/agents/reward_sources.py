@@ -13,7 +13,7 @@ source           entry compared      expert trajectory
                                       source cup middle, its tilt, fractions of beads in the
                                       source cup, in the target, spilled; each part divided by
                                       ``envs.TASK_STATE_SCALE`` so that 5 cm, 20 degrees and a
-                                      tenth of the beads count alike
+                                      quarter of the beads count alike
 ===============  ==================  =============================================================
 
 ``joints`` and ``state`` are what a perfect embedding could give: one that maps a frame to exactly
