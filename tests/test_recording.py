@@ -1,5 +1,5 @@
-"""Demo recording: the written demo reads back through MultiViewVideos; datasets are resumable
-and independent of the worker count."""
+"""Demo recording: the written demo reads back through MultiViewVideos; datasets (play demos
+included) are resumable and independent of the worker count."""
 
 import os
 
@@ -73,14 +73,16 @@ def _read_all(root):
 
 
 def test_make_dataset_resumes_and_ignores_worker_count(tmp_path):
-    preset = DatasetPreset(train=1, train_failed=1, val=1, test=0, test_unseen=1)
+    preset = DatasetPreset(train=1, train_failed=1, val=1, test=0, test_unseen=1, train_play=2)
     kwargs = dict(preset=preset, image_size=16, max_episode_steps=6, progress=False)
     one = envs.make_dataset(tmp_path / "one", workers=1, **kwargs)
     demos = [one / j.split / j.name for j in dataset_jobs(preset)]
-    assert all(demo_exists(d) for d in demos) and len(demos) == 4
+    assert all(demo_exists(d) for d in demos) and len(demos) == 6
     stamps = [os.stat(d / "meta.json").st_mtime_ns for d in demos]
     envs.make_dataset(one, workers=1, **kwargs)
     assert [os.stat(d / "meta.json").st_mtime_ns for d in demos] == stamps
     two = envs.make_dataset(tmp_path / "two", workers=2, **kwargs)
     assert _read_all(one) == _read_all(two)
-    assert {p.name for p in (one / "train").iterdir()} == {"pour_0000", "failed_miss_0000"}
+    assert {p.name for p in (one / "train").iterdir()} == {
+        "pour_0000", "failed_miss_0000", "play_random_0000", "play_perturbed_0001"
+    }

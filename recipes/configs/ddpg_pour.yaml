@@ -41,6 +41,7 @@ demos:
     val: 4                  # expert pours for the embedding's early stopping
     test: 0                 # not needed by this recipe (recipes/evaluate_embedding.py uses them)
     test_unseen: 0          # idem, unseen cameras
+    train_play: 0   # play demos (random and perturbed-expert motions, half each) added to train
   workers: 2                # processes recording demos
 
 embedding:
