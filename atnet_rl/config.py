@@ -17,6 +17,15 @@ unknown key is an error that names the key and the nearest valid one, before any
    variant's defining keys (``resnet``'s backbone) survive ``preset=paper``;
 4. the other ``key=value`` overrides.
 
+With ``schema`` (a dataclass with one dataclass field per block, e.g.
+:class:`atnet_rl.agents.ddpg_config.DDPGConfig`), the config is an OmegaConf structured config:
+the YAML file stays the documented source of every default (its leaves must be exactly the
+schema's, so the two cannot drift), the schema gives each key its type. Every layer is checked
+against it: ``"7"`` or ``7`` for an ``int`` key is ``7``, ``1e-3`` for a ``float`` key is
+``0.001``, and a value of the wrong type (``1`` for a ``bool``, ``1.5`` for an ``int``, ``null``
+for a key that is not ``Optional``) is a :class:`ConfigError` naming the key, the value and the
+expected type.
+
 Examples:
     >>> cfg = load_config("recipes/configs/ddpg_pour.yaml", ["seed=3"])  # doctest: +SKIP
     >>> cfg.seed  # doctest: +SKIP
@@ -27,14 +36,23 @@ Examples:
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import functools
 import os
+import types
+import typing
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import ConfigAttributeError, ConfigKeyError
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import (
+    ConfigAttributeError,
+    ConfigKeyError,
+    MissingMandatoryValue,
+    ValidationError,
+)
 
 from atnet_rl.files import write_text
 
@@ -49,8 +67,10 @@ class ConfigError(ValueError):
 def leaf_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
     """All dotted leaf keys of ``cfg``."""
     keys = []
-    for key, value in cfg.items():
+    for key in cfg.keys():
         dotted = f"{prefix}{key}"
+        # A schema's key without a value yet ('???') is a leaf; reading it would raise.
+        value = None if OmegaConf.is_missing(cfg, key) else cfg[key]
         if isinstance(value, DictConfig):
             keys.extend(leaf_keys(value, dotted + "."))
         else:
@@ -74,14 +94,115 @@ def _split_override(text: str) -> tuple[str, str]:
 _MISSING = object()
 
 
+def schema_keys(schema: type) -> list[str]:
+    """All dotted leaf keys a schema dataclass declares (``env.image_size``, ...)."""
+    return leaf_keys(OmegaConf.structured(schema))
+
+
+@functools.cache
+def _field_types(schema: type) -> dict[str, Any]:
+    return typing.get_type_hints(schema)
+
+
+def _declared_type(cfg: DictConfig, key: str) -> Any:
+    """The schema's type of ``key`` (``int``, ``list[int]``, ``str | None``); None if untyped."""
+    parent_key, _, leaf = key.rpartition(".")
+    parent = OmegaConf.select(cfg, parent_key) if parent_key else cfg
+    if not isinstance(parent, DictConfig):
+        return None
+    schema = OmegaConf.get_type(parent)
+    if not (isinstance(schema, type) and dataclasses.is_dataclass(schema)):
+        return None
+    return _field_types(schema).get(leaf)
+
+
+def _split_optional(annotation: Any) -> tuple[Any, bool]:
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], len(args) < len(typing.get_args(annotation))
+    return annotation, False
+
+
+_NAMES = {
+    bool: ("true or false", "booleans"),
+    int: ("an int", "ints"),
+    float: ("a number", "numbers"),
+    str: ("a string", "strings"),
+}
+
+
+def describe_type(annotation: Any) -> str:
+    """``int | None`` -> ``"an int or null"``, ``list[int]`` -> ``"a list of ints"``."""
+    inner, optional = _split_optional(annotation)
+    if typing.get_origin(inner) in (list, tuple):
+        (item,) = typing.get_args(inner)[:1] or (Any,)
+        text = f"a list of {_NAMES.get(item, (None, 'values'))[1]}"
+    elif dataclasses.is_dataclass(inner):
+        text = "a block of keys"
+    else:
+        text = _NAMES.get(inner, (getattr(inner, "__name__", str(inner)),))[0]
+    return f"{text} or null" if optional else text
+
+
+def _not_strictly(value: Any, annotation: Any) -> bool:
+    """A mismatch OmegaConf would convert silently: ``1`` or ``"maybe"`` for a ``bool``
+    (OmegaConf reads them as true), ``true`` for a ``str`` (it would become ``"True"``)."""
+    inner, optional = _split_optional(annotation)
+    if value is None:
+        return False  # OmegaConf refuses null for a key that is not Optional
+    if inner is bool:
+        return not isinstance(value, bool)
+    if inner is str:
+        return isinstance(value, bool)
+    if typing.get_origin(inner) in (list, tuple) and isinstance(value, list | tuple | ListConfig):
+        (item,) = typing.get_args(inner)[:1] or (Any,)
+        return any(_not_strictly(v, item) for v in value)
+    return False
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, DictConfig | ListConfig):
+        value = OmegaConf.to_container(value)
+    return "null" if value is None else repr(value)
+
+
+def _type_error(key: str, value: Any, annotation: Any, source: str) -> ConfigError:
+    return ConfigError(f"{key} must be {describe_type(annotation)}, got {_show(value)} ({source})")
+
+
+def _exists(cfg: DictConfig, key: str) -> bool:
+    try:
+        return OmegaConf.select(cfg, key, default=_MISSING, throw_on_missing=True) is not _MISSING
+    except MissingMandatoryValue:
+        return True  # a schema's key that has no value yet
+
+
 def _set(cfg: DictConfig, key: str, value: Any, source: str) -> None:
     # A layer may only change keys that exist: a typo must not create a setting nobody reads.
-    if OmegaConf.select(cfg, key, default=_MISSING) is _MISSING:
+    if not _exists(cfg, key):
         raise _unknown_key_error(key, cfg, source)
+    annotation = _declared_type(cfg, key)
+    if annotation is not None and _not_strictly(value, annotation):
+        raise _type_error(key, value, annotation, source)
     try:
         OmegaConf.update(cfg, key, value, merge=False)
     except (ConfigKeyError, ConfigAttributeError) as err:
         raise _unknown_key_error(key, cfg, source) from err
+    except ValidationError as err:
+        if annotation is not None:
+            raise _type_error(key, value, annotation, source) from None
+        reason = str(err).splitlines()[0]
+        raise ConfigError(f"{key}: {reason}, got {_show(value)} ({source})") from None
+
+
+def _check_complete(cfg: DictConfig, schema: type, where: str) -> None:
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise ConfigError(
+            f"{where} gives no value for {missing}, which {schema.__qualname__} declares; every "
+            "key of the schema needs its (commented) default in the YAML file"
+        )
 
 
 def _leaves(node: Any, prefix: str = "") -> list[tuple[str, Any]]:
@@ -147,6 +268,7 @@ def load_config(
     path: str | os.PathLike,
     overrides: Sequence[str] = (),
     layers: Sequence[str | os.PathLike] = (),
+    schema: type | None = None,
 ) -> DictConfig:
     """The resolved config of the YAML file ``path`` (see the module docstring for the layers).
 
@@ -155,17 +277,26 @@ def load_config(
         overrides: ``key=value`` strings, ``preset=NAME`` among them.
         layers: YAML files, or names of YAML files beside ``path`` (``"tcn"`` is ``tcn.yaml``),
             applied after the preset; each may only hold keys that exist.
+        schema: a dataclass declaring every key's type (one dataclass field per block, each
+            leaf ``= MISSING``: the defaults are the YAML file's); None: untyped.
 
     Returns:
-        The resolved config, in struct mode (reading or writing an unknown key raises).
+        The resolved config, in struct mode (reading or writing an unknown key raises); with a
+        schema, a structured config whose values have the declared types.
 
     Raises:
         ConfigError: a missing file, a malformed override, an unknown key, preset or layer (named,
-            with the nearest valid key or the available names).
+            with the nearest valid key or the available names); with a schema, a value of the
+            wrong type (naming the key, the value and the type) or a key the files lack.
     """
     path = Path(path)
     cfg = _read_chain(path)
     presets = cfg.pop(PRESETS_KEY, None) or {}
+    if schema is not None:
+        typed = OmegaConf.structured(schema)
+        apply_layer(typed, cfg, source=f"config file {path}")
+        _check_complete(typed, schema, f"config file {path}")
+        cfg = typed
     OmegaConf.set_struct(cfg, True)
     rest = []
     for text in overrides:
@@ -182,6 +313,8 @@ def load_config(
         file = _layer_file(path.parent, layer, excluded={path.name})
         apply_layer(cfg, _read_yaml(file), source=f"layer file {file}")
     apply_overrides(cfg, rest)
+    if schema is not None:
+        _check_complete(cfg, schema, "the config (a layer or override set '???')")
     return cfg
 
 

@@ -56,6 +56,7 @@ from atnet_rl.memory import peak_memory_bytes
 from atnet_rl.metrics import alignment_error
 from atnet_rl.nets import EmbeddingNet, build_net
 from atnet_rl.nets.checkpoint import read_checkpoint
+from atnet_rl.train_config import job_schema
 from atnet_rl.train_state import (
     BEST,
     LAST,
@@ -84,9 +85,10 @@ def load_embedding_config(
     job: str | None = None,
 ) -> DictConfig:
     """:func:`atnet_rl.config.load_config` on ``<config_dir>/<job or "base">.yaml`` with the
-    variant file (``"tcn"``: ``<config_dir>/tcn.yaml``, or a YAML path) as its layer."""
+    variant file (``"tcn"``: ``<config_dir>/tcn.yaml``, or a YAML path) as its layer, typed by
+    the job's schema (:func:`atnet_rl.train_config.job_schema`)."""
     return load_config(Path(config_dir) / f"{job or 'base'}.yaml", overrides,
-                       layers=[variant] if variant is not None else [])
+                       layers=[variant] if variant is not None else [], schema=job_schema(job))
 
 
 class EmbeddingTrainer:
@@ -105,30 +107,30 @@ class EmbeddingTrainer:
         self.cfg = cfg
         self.distributed = distributed or Distributed()
         self.callback = callback
-        self.run_dir = Path(cfg.run.root) / str(cfg.run.name)
-        self.max_iterations = int(cfg.train.max_iterations)
-        self.eval_every = int(cfg.train.eval_every)
+        self.run_dir = Path(cfg.run.root) / cfg.run.name
+        self.max_iterations = cfg.train.max_iterations
+        self.eval_every = cfg.train.eval_every
         if self.max_iterations < 1 or self.eval_every < 1:
             raise ValueError(
                 f"train.max_iterations and train.eval_every must be >= 1, got "
                 f"{self.max_iterations} and {self.eval_every}"
             )
-        if int(cfg.train.num_threads) > 0:
-            torch.set_num_threads(int(cfg.train.num_threads))
-        self.device = resolve_device(str(cfg.train.device), self.distributed.local_rank)
-        train_data = self._open(str(cfg.data.train_split), "data.train_split")
-        self.val_data = self._open(str(cfg.data.val_split), "data.val_split")
-        seed = int(cfg.seed)
+        if cfg.train.num_threads > 0:
+            torch.set_num_threads(cfg.train.num_threads)
+        self.device = resolve_device(cfg.train.device, self.distributed.local_rank)
+        train_data = self._open(cfg.data.train_split, "data.train_split")
+        self.val_data = self._open(cfg.data.val_split, "data.val_split")
+        seed = cfg.seed
         torch.manual_seed(seed)  # the net's initial weights
         self.net = build_net(to_dict(cfg.embedding))
         self.sampler = TimeContrastiveSampler(
-            train_data, sequences_per_batch=int(cfg.data.sequences_per_batch),
-            steps_per_sequence=int(cfg.data.steps_per_sequence), augment=bool(cfg.data.augment),
-            seed=seed + self.distributed.rank, window=int(cfg.data.window),
+            train_data, sequences_per_batch=cfg.data.sequences_per_batch,
+            steps_per_sequence=cfg.data.steps_per_sequence, augment=cfg.data.augment,
+            seed=seed + self.distributed.rank, window=cfg.data.window,
         )
         self.checkpoint: dict[str, Any] | None = None
         last = self.run_dir / LAST
-        if bool(cfg.run.resume) and last.is_file():
+        if cfg.run.resume and last.is_file():
             self.checkpoint = read_checkpoint(last)
             check_resumable(self.checkpoint, self.net, last)
         self.state = TrainState(trainable_parameters=self.net.num_trainable_parameters())
@@ -138,9 +140,8 @@ class EmbeddingTrainer:
 
     def _open(self, split: str, setting: str) -> MultiViewVideos:
         return open_split(
-            self.cfg.data.root, split, int(self.cfg.embedding.image_size), setting,
-            max_length_diff=int(self.cfg.data.max_length_diff),
-            cache_bytes=int(self.cfg.data.cache_bytes),
+            self.cfg.data.root, split, self.cfg.embedding.image_size, setting,
+            max_length_diff=self.cfg.data.max_length_diff, cache_bytes=self.cfg.data.cache_bytes,
         )
 
     # -- the method to override ----------------------------------------------------------------
@@ -156,7 +157,7 @@ class EmbeddingTrainer:
         embeddings = self.model(torch.cat([anchor, positive]))
         n = len(anchor)
         return npairs_loss(embeddings[:n], embeddings[n:], batch["labels"].to(self.device),
-                           float(self.cfg.loss.reg_lambda))
+                           self.cfg.loss.reg_lambda)
 
     # -- resume --------------------------------------------------------------------------------
 
@@ -179,19 +180,19 @@ class EmbeddingTrainer:
             if changed and self.distributed.main:
                 warnings.warn(f"resuming {last} with a changed config: {'; '.join(changed)}",
                               stacklevel=3)
-        elif self.distributed.main and self.run_dir.exists() and not bool(cfg.run.resume):
+        elif self.distributed.main and self.run_dir.exists() and not cfg.run.resume:
             for name in (BEST, LAST, "metrics.csv"):
                 (self.run_dir / name).unlink(missing_ok=True)
             shutil.rmtree(self.run_dir / "wandb", ignore_errors=True)
         self.net.to(self.device)
-        self.optimizer = torch.optim.Adam(self.net.param_groups(), lr=float(cfg.optim.lr))
+        self.optimizer = torch.optim.Adam(self.net.param_groups(), lr=cfg.optim.lr)
         if checkpoint is not None:
             self.net.load_state_dict(checkpoint["state_dict"])
             self.optimizer.load_state_dict(checkpoint["optimizer"])
             self.state = TrainState.from_checkpoint(checkpoint)
             set_rng_state(checkpoint["rng"][self.distributed.rank])
         else:
-            torch.manual_seed(int(cfg.seed) + self.distributed.rank)  # dropout: one stream per rank
+            torch.manual_seed(cfg.seed + self.distributed.rank)  # dropout: one stream per rank
         if self.distributed.active:
             self.model = DistributedDataParallel(
                 self.net, device_ids=[self.device.index] if self.device.type == "cuda" else None
@@ -213,8 +214,8 @@ class EmbeddingTrainer:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             save_config(cfg, self.run_dir / "config.yaml")
         self.logger = RunLogger(
-            self.run_dir, project=str(cfg.logger.project), name=str(cfg.run.name),
-            config=to_dict(cfg), use_wandb=bool(cfg.logger.wandb), enabled=main,
+            self.run_dir, project=cfg.logger.project, name=cfg.run.name,
+            config=to_dict(cfg), use_wandb=cfg.logger.wandb, enabled=main,
             resume_step=self.state.step if self.checkpoint is not None else None,
         )
         try:
@@ -224,7 +225,7 @@ class EmbeddingTrainer:
 
     def _loop(self) -> TrainResult:
         cfg, main = self.cfg, self.distributed.main
-        log_every = max(1, int(cfg.train.log_every))
+        log_every = max(1, cfg.train.log_every)
         start_step, start_time = self.state.step, self.state.train_time_s
         losses_since_eval: list[float] = []
         window: list[float] = []
@@ -232,7 +233,7 @@ class EmbeddingTrainer:
         started = time.perf_counter()
         progress = tqdm(
             total=self.max_iterations, initial=start_step, unit="it", dynamic_ncols=True,
-            disable=not (main and bool(cfg.train.progress)), desc=f"train {cfg.run.name}",
+            disable=not (main and cfg.train.progress), desc=f"train {cfg.run.name}",
         )
         self.net.train()
         batches: Iterator[dict[str, torch.Tensor]] = self.sampler.iterate(start_step)
@@ -286,9 +287,9 @@ class EmbeddingTrainer:
     def validation_error(self) -> float:
         """Alignment error of the validation split (eval mode, ``eval`` block's stride)."""
         embeddings = embed_dataset(
-            self.net, self.val_data, batch_size=int(self.cfg.eval.batch_size),
-            device=self.device, frame_stride=int(self.cfg.eval.frame_stride),
-            max_sequences=int(self.cfg.eval.max_sequences),
+            self.net, self.val_data, batch_size=self.cfg.eval.batch_size,
+            device=self.device, frame_stride=self.cfg.eval.frame_stride,
+            max_sequences=self.cfg.eval.max_sequences,
         )
         return float(alignment_error(embeddings))
 
@@ -300,8 +301,8 @@ class EmbeddingTrainer:
         dist = self.distributed
         error = dist.broadcast_float(self.validation_error() if dist.main else 0.0, self.device)
         improved = self.state.record_validation(
-            step, error, mean_loss, train_time, patience=int(self.cfg.train.patience),
-            min_delta=float(self.cfg.train.min_delta),
+            step, error, mean_loss, train_time, patience=self.cfg.train.patience,
+            min_delta=self.cfg.train.min_delta,
         )
         rngs = dist.gather(rng_state())
         if dist.main:
@@ -312,7 +313,7 @@ class EmbeddingTrainer:
             checkpoint = {
                 **self.net.checkpoint(), **self.state.as_dict(),
                 "optimizer": self.optimizer.state_dict(), "rng": rngs,
-                "world_size": dist.world_size, "name": str(self.cfg.run.name),
+                "world_size": dist.world_size, "name": self.cfg.run.name,
                 "train_config": to_dict(self.cfg),
             }
             if improved:
@@ -362,7 +363,7 @@ def train_embedding(
             net config than ``cfg`` asks for (with ``run.resume=true``), an unknown
             ``embedding.architecture``, bad settings.
     """
-    distributed = setup_distributed(str(cfg.train.device))
+    distributed = setup_distributed(cfg.train.device)
     try:
         return trainer(cfg, distributed, callback).fit()
     finally:
@@ -386,18 +387,18 @@ def compare_embeddings(
             for the ``compare`` block.
     """
     setup = load_embedding_config(config_dir, None, overrides, job="compare")
-    variants = [str(v) for v in setup.compare.variants]
-    reference = str(setup.compare.reference)
+    variants = list(setup.compare.variants)
+    reference = setup.compare.reference
     if reference not in variants:
         raise ConfigError(f"compare.reference={reference!r} is not in compare.variants={variants}")
-    out_dir = Path(setup.compare.root) / str(setup.compare.name)
+    out_dir = Path(setup.compare.root) / setup.compare.name
     configs = {
         v: load_embedding_config(config_dir, v, [*overrides, f"run.root={out_dir}"], job="compare")
         for v in variants
     }
-    names = [str(c.run.name) for c in configs.values()]
+    names = [c.run.name for c in configs.values()]
     if len(set(names)) != len(names):
         raise ConfigError(f"compare.variants give run names {names}; they must differ")
     results = {v: train_embedding(c) for v, c in configs.items()}
     return compare_runs(results, configs, reference, out_dir,
-                        resolve_device(str(setup.train.device)))
+                        resolve_device(setup.train.device))

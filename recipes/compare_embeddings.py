@@ -18,9 +18,9 @@ import sys
 from pathlib import Path
 
 import envs
-from atnet_rl.config import load_config, parse_cli
+from atnet_rl.config import parse_cli
 from atnet_rl.evaluation import ComparisonResult
-from atnet_rl.train import compare_embeddings
+from atnet_rl.train import compare_embeddings, load_embedding_config
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
@@ -29,9 +29,9 @@ def main(argv: list[str]) -> ComparisonResult:
     variant, overrides, positional = parse_cli(argv)
     if variant is not None or positional:
         raise SystemExit("use key=value overrides (compare.variants=[...] picks the nets)")
-    cfg = load_config(CONFIG_DIR / "compare.yaml", overrides)
-    envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
-                                   image_size=int(cfg.embedding.image_size))
+    cfg = load_embedding_config(CONFIG_DIR, None, overrides, job="compare")
+    envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=cfg.seed,
+                                   image_size=cfg.embedding.image_size)
     result = compare_embeddings(CONFIG_DIR, overrides)
     print(result.markdown)
     print(f"tables, figures and runs in {result.out_dir}")

@@ -46,6 +46,7 @@ from atnet_rl.agents import (
     make_pour_env,
     strip_for_buffer,
 )
+from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.report import print_report, write_comparison, write_run_outputs
 from atnet_rl.agents.stages import (
     LABELS,
@@ -77,7 +78,7 @@ def make_envs(cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, 
         layout_seed=cfg.expert.seed if cfg.env.layout == "expert" else None,
         time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
         terminate_on_failure=cfg.env.terminate_on_failure,
-        reward_scale=float(cfg.reward.scale), reward_window=cfg.reward.window,
+        reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize,
     )
     workers = cfg.collector.num_workers
@@ -108,25 +109,25 @@ def train_ddpg(
     critic = make_critic(observation_dim, action_spec.shape[-1], *net_args)
     x = cfg.exploration
     policy = make_exploration_policy(
-        actor, action_spec, kind=x.kind, sigma=float(x.sigma), sigma_end=float(x.sigma_end),
-        annealing_frames=x.annealing_frames, theta=float(x.theta))
+        actor, action_spec, kind=x.kind, sigma=x.sigma, sigma_end=x.sigma_end,
+        annealing_frames=x.annealing_frames, theta=x.theta)
     learner = Learner(
-        actor, critic, action_spec, kind=cfg.loss.kind, policy_noise=float(cfg.loss.policy_noise),
-        noise_clip=float(cfg.loss.noise_clip), policy_delay=cfg.loss.policy_delay,
-        gamma=float(cfg.loss.gamma), loss_function=cfg.loss.loss_function,
-        target_update_eps=float(cfg.loss.target_update_eps), lr_actor=float(cfg.optim.lr_actor),
-        lr_critic=float(cfg.optim.lr_critic), weight_decay=float(cfg.optim.weight_decay),
-        max_grad_norm=float(cfg.optim.max_grad_norm))
+        actor, critic, action_spec, kind=cfg.loss.kind, policy_noise=cfg.loss.policy_noise,
+        noise_clip=cfg.loss.noise_clip, policy_delay=cfg.loss.policy_delay,
+        gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function,
+        target_update_eps=cfg.loss.target_update_eps, lr_actor=cfg.optim.lr_actor,
+        lr_critic=cfg.optim.lr_critic, weight_decay=cfg.optim.weight_decay,
+        max_grad_norm=cfg.optim.max_grad_norm)
     frames_per_batch = cfg.collector.frames_per_batch
-    updates_per_batch = max(round(float(cfg.optim.utd_ratio) * frames_per_batch), 1)
+    updates_per_batch = max(round(cfg.optim.utd_ratio * frames_per_batch), 1)
     buffer = make_replay_buffer(
         capacity=cfg.buffer.capacity, batch_size=cfg.buffer.batch_size,
-        alpha=float(cfg.buffer.alpha), beta=float(cfg.buffer.beta), eps=float(cfg.buffer.eps),
+        alpha=cfg.buffer.alpha, beta=cfg.buffer.beta, eps=cfg.buffer.eps,
         num_envs=cfg.collector.num_workers,
         forced_per_batch=forced_per_update(frames_per_batch, updates_per_batch))
 
     n_steps = cfg.loss.n_steps  # n-step targets: the value estimator reads "steps_to_next_obs"
-    nstep = MultiStep(float(cfg.loss.gamma), n_steps) if n_steps > 1 else None
+    nstep = MultiStep(cfg.loss.gamma, n_steps) if n_steps > 1 else None
     state = None
     if checkpoint.exists():
         state = checkpoint.load(buffer, learner=learner, exploration=policy[-1],
@@ -146,7 +147,7 @@ def train_ddpg(
 
     def evaluate(episodes: int, seed: int, keep_frames: bool = False):
         return evaluate_policy(eval_env, actor, episodes, cfg.env.max_episode_steps,
-                               expert.joint_pos, float(cfg.eval.success_threshold),
+                               expert.joint_pos, cfg.eval.success_threshold,
                                keep_frames=keep_frames, seed=seed)
 
     timer = StageTimer()
@@ -215,14 +216,14 @@ def train_ddpg(
                 "final_success_rate": summary["success_rate"]}, step=progress.frames)
     logger.close()
     outputs = write_run_outputs(run_dir, summary, progress, timer, result.frames, expert,
-                                cfg.logger.reward_window, float(cfg.eval.video_fps))
+                                cfg.logger.reward_window, cfg.eval.video_fps)
     return {**outputs, "summary": summary, "episodes": progress.episodes}
 
 
 def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dict[str, Any]:
     """Runs the pipeline the config describes; returns the paths and numbers it produced."""
-    cfg = load_config(config_path, list(overrides))
-    architectures = ["atnet", "tcn"] if cfg.compare else [str(cfg.embedding.architecture)]
+    cfg = load_config(config_path, list(overrides), schema=DDPGConfig)
+    architectures = ["atnet", "tcn"] if cfg.compare else [cfg.embedding.architecture]
     user_video = check_inputs(cfg, architectures)
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
@@ -231,7 +232,7 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
         dataset = ensure_demos(cfg)
     with stages.stage("expert"):
         expert = ensure_expert(cfg, dataset, user_video)
-    base = Path(cfg.run.root) / str(cfg.run.name)
+    base = Path(cfg.run.root) / cfg.run.name
     runs = {}
     for name in architectures:
         with stages.stage(f"embedding_{name}"):

@@ -16,9 +16,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from atnet_rl.config import load_config, parse_cli
+from atnet_rl.config import parse_cli
 from atnet_rl.distributed import resolve_device
 from atnet_rl.evaluation import evaluate_checkpoints, evaluation_options, markdown_table
+from atnet_rl.train import load_embedding_config
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
@@ -27,9 +28,9 @@ def main(argv: list[str]) -> list[dict]:
     variant, overrides, positional = parse_cli(argv)
     if variant is not None:
         raise SystemExit("config= does not apply here: the checkpoints hold their nets")
-    cfg = load_config(CONFIG_DIR / "evaluate.yaml", overrides)
+    cfg = load_embedding_config(CONFIG_DIR, None, overrides, job="evaluate")
     checkpoints = [*cfg.evaluate.checkpoints, *positional]
-    device = resolve_device(str(cfg.evaluate.device))
+    device = resolve_device(cfg.evaluate.device)
     rows = evaluate_checkpoints(
         checkpoints, cfg.data.root, cfg.evaluate.out, names=list(cfg.evaluate.names) or None,
         **evaluation_options(cfg, device),

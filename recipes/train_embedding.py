@@ -19,8 +19,8 @@ import sys
 from pathlib import Path
 
 import envs
-from atnet_rl.config import load_config, parse_cli
-from atnet_rl.train import TrainResult, train_embedding
+from atnet_rl.config import parse_cli
+from atnet_rl.train import TrainResult, load_embedding_config, train_embedding
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 
@@ -29,10 +29,10 @@ def main(argv: list[str]) -> TrainResult:
     variant, overrides, positional = parse_cli(argv)
     if positional:
         raise SystemExit(f"unexpected arguments {positional}; use key=value or config=NAME")
-    cfg = load_config(CONFIG_DIR / "base.yaml", overrides, layers=[variant] if variant else [])
+    cfg = load_embedding_config(CONFIG_DIR, variant, overrides)
     if int(os.environ.get("WORLD_SIZE", "1")) == 1:  # under torchrun, record the data first
-        envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=int(cfg.seed),
-                                       image_size=int(cfg.embedding.image_size))
+        envs.record_dataset_if_missing(cfg.data.root, cfg.data.record, seed=cfg.seed,
+                                       image_size=cfg.embedding.image_size)
     result = train_embedding(cfg)
     print(f"best checkpoint: {result.best_checkpoint} (step {result.best_step}, validation "
           f"alignment error {result.best_val_error:.4f})")

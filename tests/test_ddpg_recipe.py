@@ -23,6 +23,7 @@ from atnet_rl.agents import (
     load_expert_video,
     load_training_state,
 )
+from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.stages import EmbeddingMismatchError, check_inputs
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import write_demo
@@ -102,9 +103,9 @@ def check_outputs(run: Path, stdout: str) -> None:
     cfg = OmegaConf.load(run / "config.yaml")
     assert cfg.reward.source == "joints" and cfg.network.hidden_sizes == [16, 16]
     state = load_training_state(run / "checkpoint.pt")
-    # 32 (embedding) + 6 + 6 (joints) + 1 (t/T); the critic also sees the 6 actions
+    # 32 (embedding) + 6 + 6 (joints) + 1 + 2 * 4 (time); the critic also sees the 6 actions
     shapes = {tuple(v.shape) for k, v in state["learner"]["loss"].items() if k.endswith("weight")}
-    assert {(16, 45), (16, 51)} <= shapes
+    assert {(16, 53), (16, 59)} <= shapes
     assert "final eval (1 episodes" in stdout and str(run / "eval.json") in stdout
 
 
@@ -154,7 +155,8 @@ def test_two_env_workers(shared, tmp_path):
 
 
 def checked(tmp_path: Path, *extra: str):
-    return check_inputs(load_config(CONFIG, tiny(tmp_path, tmp_path, *extra)), ["atnet"])
+    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, *extra), schema=DDPGConfig)
+    return check_inputs(cfg, ["atnet"])
 
 
 def test_unknown_key_is_named(tmp_path):
@@ -178,6 +180,9 @@ def test_ceiling_rewards_need_a_recorded_expert(tmp_path, source):
 def test_time_feature_must_be_a_boolean(tmp_path, value):
     with pytest.raises(ConfigError, match="state.time_feature must be true or false"):
         checked(tmp_path, f"state.time_feature={value}")
+    with pytest.raises(ConfigError, match="state.time_feature must be true or false"):
+        # the check of check_inputs holds for a config loaded without the schema too
+        check_inputs(load_config(CONFIG, [f"state.time_feature={value}"]), ["atnet"])
 
 
 def test_expert_fps_must_be_positive(tmp_path):

@@ -86,7 +86,7 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             check_embedding(load_embedding_net(path), name, cfg.env.image_size, str(path))
     if cfg.expert.video is None:
         return None
-    if cfg.expert.fps is not None and not float(cfg.expert.fps) > 0:
+    if cfg.expert.fps is not None and not cfg.expert.fps > 0:
         raise ConfigError(f"expert.fps must be a positive number, got {cfg.expert.fps!r}")
     return load_expert_video(cfg.expert.video, cfg.env.max_episode_steps,
                              image_size=cfg.env.image_size, fps=cfg.expert.fps)
@@ -99,7 +99,7 @@ def ensure_demos(cfg: DictConfig) -> Path:
 
     preset = cfg.demos.preset
     if preset is None:
-        preset = DatasetPreset(**{k: int(v) for k, v in cfg.demos.counts.items()})
+        preset = DatasetPreset(**cfg.demos.counts)
     return Path(envs.make_dataset(
         cfg.demos.root, preset=preset, seed=cfg.seed, image_size=cfg.env.image_size,
         workers=cfg.demos.workers, num_beads=cfg.env.num_beads,

@@ -29,8 +29,8 @@ state:
   time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
                             # (expert frame t), so without it the MDP is not Markov (Pardo et al. 2018);
                             # false: the paper's state exactly (embedding, joint angles, joint velocities)
-  time_frequencies: 0       # also sin/cos(pi k t/T), k = 1..K, in the state: a sharp function of time is
-                            # easier to fit from a Fourier encoding than from t/T alone
+  time_frequencies: 4       # also sin/cos(pi k t/T), k = 1..K, in the state: a sharp function of time is
+                            # easier to fit from a Fourier encoding than from t/T alone (0: t/T only)
 
 demos:
   root: runs/datasets/ddpg_pour  # where the embedding's demo dataset is recorded (reused when present)
@@ -86,7 +86,8 @@ loss:
   noise_clip: 0.5           # td3: that noise is clipped to +-noise_clip
   policy_delay: 2           # td3: one actor update every so many critic updates
   gamma: 0.99               # discount (paper)
-  n_steps: 1                # n-step TD targets (1: DDPG's one-step target)
+  n_steps: 3                # n-step TD targets (1: DDPG's one-step target); with time_frequencies=4 it
+                            # took the joints ceiling from 0/10 to 10/10 pours (docs/quickstart.md)
   loss_function: l2         # critic regression loss: l2 | l1 | smooth_l1
   target_update_eps: 0.995  # SoftUpdate: target <- eps * target + (1 - eps) * online
 
