@@ -107,6 +107,8 @@ def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, wid
         env.close()
     assert rollout["observation"].shape == (4, width)
     assert state_keys(time_feature)[-1] == ("time_feature" if time_feature else "joint_vel")
+    assert state_keys(time_feature, "task_state")[0] == "task_state"
+    assert state_keys(time_feature, "joint_pos")[0] == "atnet_embedding"
     if time_feature:
         assert rollout["observation"][:, -1].tolist() == [0.0, 0.25, 0.5, 0.75]
     # the joints reward: minus the distance of the joint angles to the (all-zero) expert's

@@ -62,9 +62,17 @@ WORKER_SEED_STRIDE = 1_000_000  # episode seeds of ParallelEnv worker i: seed + 
 NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, "collector", *PAPER_STATE_KEYS)
 
 
-def state_keys(time_feature: bool) -> tuple[str, ...]:
-    """The entries concatenated into the agent's ``"observation"``, in order."""
-    return (*PAPER_STATE_KEYS, TIME_KEY) if time_feature else PAPER_STATE_KEYS
+def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY) -> tuple[str, ...]:
+    """The entries concatenated into the agent's ``"observation"``, in order.
+
+    With the ``state`` ceiling (``reward_key="task_state"``) the task state takes the embedding's
+    place: a perfect embedding is in the state as well as in the reward, and without it the bead
+    fractions the reward pays for could not be observed. With ``joints`` the joint angles the
+    reward compares are in the state already, and the embedding stays.
+    """
+    first = "task_state" if reward_key == "task_state" else EMBEDDING_KEY
+    keys = (first, *PAPER_STATE_KEYS[1:])
+    return (*keys, TIME_KEY) if time_feature else keys
 
 
 class SeededEpisodes(gymnasium.Wrapper):
@@ -238,7 +246,8 @@ def make_pour_env(
             normalize=reward_normalize,
             weights=target.weights,
         ),
-        CatTensors(list(state_keys(time_feature)), out_key="observation", del_keys=False),
+        CatTensors(list(state_keys(time_feature, target.key)), out_key="observation",
+                   del_keys=False),
         RewardSum(),
     )
     return TransformedEnv(base, transforms)
