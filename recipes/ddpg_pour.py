@@ -26,27 +26,20 @@ import numpy as np
 import torch
 import tqdm
 from omegaconf import DictConfig
-from torchrl.data.postprocs import MultiStep
 
 from atnet_rl.agents import (
     NOT_FOR_BUFFER,
     BestActor,
     ExpertVideo,
-    Learner,
     Progress,
     StageTimer,
     TrainingCheckpoint,
-    alignment_target,
     evaluate_policy,
-    forced_per_update,
-    make_actor,
     make_collector,
-    make_critic,
-    make_exploration_policy,
-    make_pour_env,
     strip_for_buffer,
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
+from atnet_rl.agents.factories import make_agent, make_buffer, make_envs, make_nstep
 from atnet_rl.agents.report import print_report, write_comparison, write_run_outputs
 from atnet_rl.agents.stages import (
     LABELS,
@@ -58,34 +51,11 @@ from atnet_rl.agents.stages import (
 from atnet_rl.config import load_config, save_config, to_dict
 from atnet_rl.logging import RunLogger
 from atnet_rl.memory import peak_memory_bytes
-from atnet_rl.nets import load_embedding_net
-from atnet_rl.replay import make_replay_buffer
-from atnet_rl.transforms import ATNetEmbedding
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
 EVAL_SEED_OFFSET = 1_000_003  # start poses of the evaluations during training
 FINAL_EVAL_SEED_OFFSET = 2_000_003  # other start poses for the final evaluation
-
-
-def make_envs(cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int):
-    """The train env (``collector.num_workers`` workers) and the eval env, one network for both."""
-    net = load_embedding_net(embedding_checkpoint).eval()
-    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net))
-    common = dict(
-        image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
-        num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
-        layout_seed=cfg.expert.seed if cfg.env.layout == "expert" else None,
-        time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
-        terminate_on_failure=cfg.env.terminate_on_failure,
-        reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
-        reward_normalize=cfg.reward.normalize,
-    )
-    workers = cfg.collector.num_workers
-    train_env = make_pour_env(ATNetEmbedding(net), target, seed=cfg.seed, num_workers=workers,
-                              first_episode=first_episode // workers, **common)
-    eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target, **common)
-    return net, train_env, eval_env
 
 
 def train_ddpg(
@@ -102,32 +72,10 @@ def train_ddpg(
         first_episode = len(checkpoint.peek()["progress"]["episodes"])
     net, train_env, eval_env = make_envs(cfg, embedding_checkpoint, expert, first_episode)
 
-    observation_dim = train_env.observation_spec["observation"].shape[-1]
-    action_spec = train_env.action_spec_unbatched
-    net_args = (cfg.network.hidden_sizes, cfg.network.activation, cfg.network.layer_norm)
-    actor = make_actor(observation_dim, action_spec, *net_args)
-    critic = make_critic(observation_dim, action_spec.shape[-1], *net_args)
-    x = cfg.exploration
-    policy = make_exploration_policy(
-        actor, action_spec, kind=x.kind, sigma=x.sigma, sigma_end=x.sigma_end,
-        annealing_frames=x.annealing_frames, theta=x.theta)
-    learner = Learner(
-        actor, critic, action_spec, kind=cfg.loss.kind, policy_noise=cfg.loss.policy_noise,
-        noise_clip=cfg.loss.noise_clip, policy_delay=cfg.loss.policy_delay,
-        gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function,
-        target_update_eps=cfg.loss.target_update_eps, lr_actor=cfg.optim.lr_actor,
-        lr_critic=cfg.optim.lr_critic, weight_decay=cfg.optim.weight_decay,
-        max_grad_norm=cfg.optim.max_grad_norm)
+    actor, policy, learner = make_agent(cfg, train_env)
+    buffer, updates_per_batch = make_buffer(cfg)
+    nstep = make_nstep(cfg)
     frames_per_batch = cfg.collector.frames_per_batch
-    updates_per_batch = max(round(cfg.optim.utd_ratio * frames_per_batch), 1)
-    buffer = make_replay_buffer(
-        capacity=cfg.buffer.capacity, batch_size=cfg.buffer.batch_size,
-        alpha=cfg.buffer.alpha, beta=cfg.buffer.beta, eps=cfg.buffer.eps,
-        num_envs=cfg.collector.num_workers,
-        forced_per_batch=forced_per_update(frames_per_batch, updates_per_batch))
-
-    n_steps = cfg.loss.n_steps  # n-step targets: the value estimator reads "steps_to_next_obs"
-    nstep = MultiStep(cfg.loss.gamma, n_steps) if n_steps > 1 else None
     state = None
     if checkpoint.exists():
         state = checkpoint.load(buffer, learner=learner, exploration=policy[-1],
@@ -159,15 +107,9 @@ def train_ddpg(
         timer.add("collect", time.perf_counter() - start)
         policy[-1].step(data.numel())
         collector.update_policy_weights_()
-        progress.frames += data.numel()
         bar.update(data.numel())
-        done = data["next", "done"].squeeze(-1)
-        for reward, beads in zip(data["next", "episode_reward"][done].squeeze(-1).tolist(),
-                                 data["next", "beads_in_target"][done].tolist(), strict=True):
-            progress.episodes.append(
-                {"frames": progress.frames, "reward": reward, "beads_in_target": beads})
-            logger.log({"episode": len(progress.episodes), "episode_reward": reward,
-                        "episode_beads_in_target": beads}, step=progress.frames)
+        for episode in progress.add_batch(data):
+            logger.log(episode, step=progress.frames)
         if nstep is not None:  # batches end at episode ends, so no n-step target is cut short
             data = nstep(data.clone() if data.ndim > 1 else data.unsqueeze(0))
         buffer.extend(strip_for_buffer(data, NOT_FOR_BUFFER))
@@ -179,11 +121,9 @@ def train_ddpg(
             with timer.stage("eval"):
                 result = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()
             best.offer(actor, result["mean_return"], progress.frames)
-            row = {"frames": progress.frames, **{k: result[k] for k in (
-                "mean_return", "mean_beads_in_target", "success_rate", "mean_joint_distance")}}
-            progress.evaluations.append(row)
-            metrics.update({f"eval_{k}": v for k, v in row.items() if k != "frames"})
-            bar.set_postfix(success=row["success_rate"], beads=f"{row['mean_beads_in_target']:.2f}")
+            metrics.update(progress.add_evaluation(result))
+            bar.set_postfix(success=result["success_rate"],
+                            beads=f"{result['mean_beads_in_target']:.2f}")
         logger.log(metrics, step=progress.frames)
         progress.seconds = timer.state_dict()
         if progress.frames % save_every < frames_per_batch or progress.frames >= total_frames:

@@ -8,13 +8,8 @@ import pytest
 
 import atnet_rl
 
-# Every module of the library (the agents excepted: their examples build whole pour envs, which
-# tests/test_ddpg_recipe.py covers at a size the suite can afford).
-SKIPPED_PACKAGES = ("atnet_rl.agents",)
-MODULES = sorted(
-    info.name for info in pkgutil.walk_packages(atnet_rl.__path__, "atnet_rl.")
-    if not info.name.startswith(SKIPPED_PACKAGES)
-)
+# Every module of the library.
+MODULES = sorted(info.name for info in pkgutil.walk_packages(atnet_rl.__path__, "atnet_rl."))
 
 
 # Modules whose examples are their main documentation: an example lost in an edit fails here.
@@ -22,7 +17,9 @@ WITH_EXAMPLES = {
     "atnet_rl.losses", "atnet_rl.metrics", "atnet_rl.replay", "atnet_rl.nets",
     "atnet_rl.nets.atnet", "atnet_rl.nets.tcn", "atnet_rl.nets.factory",
     "atnet_rl.transforms.embedding", "atnet_rl.transforms.expert_reward", "atnet_rl.files",
-    "atnet_rl.train_state", "atnet_rl.config",
+    "atnet_rl.train_state", "atnet_rl.config", "atnet_rl.transforms.time_feature",
+    "atnet_rl.agents.reward_sources", "atnet_rl.agents.actor_critic",
+    "atnet_rl.agents.expert_video", "atnet_rl.agents.policy_evaluation",
 }
 
 

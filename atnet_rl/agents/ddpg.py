@@ -33,6 +33,7 @@ from atnet_rl.agents.training_state import load_training_state, save_training_st
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 LOSS_KINDS = ("ddpg", "td3")
+EVALUATION_KEYS = ("mean_return", "mean_beads_in_target", "success_rate", "mean_joint_distance")
 
 
 def forced_per_update(frames_per_batch: int, updates_per_batch: int) -> int:
@@ -206,6 +207,27 @@ class Progress:
     episodes: list[dict[str, float]] = field(default_factory=list)
     evaluations: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+
+    def add_batch(self, data: TensorDictBase) -> list[dict[str, float]]:
+        """Counts a collector batch's frames and keeps its finished episodes (their accumulated
+        reward and final beads); returns them as metrics rows."""
+        self.frames += data.numel()
+        done = data["next", "done"].squeeze(-1)
+        rows = []
+        for reward, beads in zip(data["next", "episode_reward"][done].squeeze(-1).tolist(),
+                                 data["next", "beads_in_target"][done].tolist(), strict=True):
+            self.episodes.append({"frames": self.frames, "reward": reward,
+                                  "beads_in_target": beads})
+            rows.append({"episode": len(self.episodes), "episode_reward": reward,
+                         "episode_beads_in_target": beads})
+        return rows
+
+    def add_evaluation(self, summary: dict[str, Any]) -> dict[str, float]:
+        """Keeps an evaluation (:meth:`EvaluationResult.summary`) at the current frame count;
+        returns its numbers as ``eval_*`` metrics."""
+        row = {key: summary[key] for key in EVALUATION_KEYS}
+        self.evaluations.append({"frames": self.frames, **row})
+        return {f"eval_{k}": v for k, v in row.items()}
 
     def state_dict(self) -> dict[str, Any]:
         return {"frames": self.frames, "episodes": self.episodes, "evaluations": self.evaluations,

@@ -21,14 +21,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from atnet_rl import viz
-from atnet_rl.agents.ddpg import Progress
+from atnet_rl.agents.ddpg import EVALUATION_KEYS, Progress
 from atnet_rl.agents.expert_video import ExpertVideo
 from atnet_rl.agents.policy_evaluation import write_side_by_side_video
 from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.files import atomic_open, atomic_path, write_json
 
-EVALUATION_COLUMNS = ("frames", "mean_return", "mean_beads_in_target", "success_rate",
-                      "mean_joint_distance")
+EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)
 
 
 def throughput(timer: StageTimer, frames: int) -> dict[str, float]:

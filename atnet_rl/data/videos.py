@@ -158,7 +158,7 @@ class MultiViewVideos:
     """A split of synchronised multi-view videos: names, lengths, frames, labels, meta.
 
     Views of a sequence are trimmed to the shortest one; a sequence whose views differ by more
-    than ``max_length_diff`` frames is dropped with a warning (REFERENCE 5). Labels are trimmed
+    than ``max_length_diff`` frames is dropped with a warning. Labels are trimmed
     the same way. Decoded frames (RGB, squared and resized to ``image_size``) are kept in an LRU
     cache of at most ``cache_bytes`` bytes (per process: DataLoader workers each hold their own).
 

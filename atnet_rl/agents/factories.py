@@ -1,0 +1,89 @@
+"""The DDPG recipe's components built from its config (``recipes/configs/ddpg_pour.yaml``).
+
+One ``make_*`` per component, each reading only its blocks of the config, in the manner of
+TorchRL's sota-implementations: the recipe's ``main`` composes them and holds the loop.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import DictConfig
+from tensordict.nn import TensorDictSequential
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.data.postprocs import MultiStep
+from torchrl.envs import TransformedEnv
+
+from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
+from atnet_rl.agents.ddpg import Learner, forced_per_update
+from atnet_rl.agents.expert_video import ExpertVideo
+from atnet_rl.agents.imitation_env import make_pour_env
+from atnet_rl.agents.reward_sources import alignment_target
+from atnet_rl.nets import EmbeddingNet, load_embedding_net
+from atnet_rl.replay import make_replay_buffer
+from atnet_rl.transforms import ATNetEmbedding
+
+
+def make_envs(
+    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0
+) -> tuple[EmbeddingNet, TransformedEnv, TransformedEnv]:
+    """The embedding net, the train env (``collector.num_workers`` workers, episodes from
+    ``first_episode`` on) and the eval env (pixels kept for the video); one net serves both."""
+    net = load_embedding_net(embedding_checkpoint).eval()
+    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net))
+    common = dict(
+        image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
+        num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
+        layout_seed=cfg.expert.seed if cfg.env.layout == "expert" else None,
+        time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
+        terminate_on_failure=cfg.env.terminate_on_failure,
+        reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
+        reward_normalize=cfg.reward.normalize,
+    )
+    workers = cfg.collector.num_workers
+    train_env = make_pour_env(ATNetEmbedding(net), target, seed=cfg.seed, num_workers=workers,
+                              first_episode=first_episode // workers, **common)
+    eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target, **common)
+    return net, train_env, eval_env
+
+
+def make_agent(
+    cfg: DictConfig, env: TransformedEnv
+) -> tuple[TensorDictSequential, TensorDictSequential, Learner]:
+    """The actor, the exploration policy around it and the learner (``network``,
+    ``exploration``, ``loss`` and ``optim`` blocks)."""
+    observation_dim = env.observation_spec["observation"].shape[-1]
+    action_spec = env.action_spec_unbatched
+    net_args = (cfg.network.hidden_sizes, cfg.network.activation, cfg.network.layer_norm)
+    actor = make_actor(observation_dim, action_spec, *net_args)
+    critic = make_critic(observation_dim, action_spec.shape[-1], *net_args)
+    x = cfg.exploration
+    policy = make_exploration_policy(
+        actor, action_spec, kind=x.kind, sigma=x.sigma, sigma_end=x.sigma_end,
+        annealing_frames=x.annealing_frames, theta=x.theta)
+    learner = Learner(
+        actor, critic, action_spec, kind=cfg.loss.kind, policy_noise=cfg.loss.policy_noise,
+        noise_clip=cfg.loss.noise_clip, policy_delay=cfg.loss.policy_delay,
+        gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function,
+        target_update_eps=cfg.loss.target_update_eps, lr_actor=cfg.optim.lr_actor,
+        lr_critic=cfg.optim.lr_critic, weight_decay=cfg.optim.weight_decay,
+        max_grad_norm=cfg.optim.max_grad_norm)
+    return actor, policy, learner
+
+
+def make_buffer(cfg: DictConfig) -> tuple[TensorDictReplayBuffer, int]:
+    """The prioritised combined replay buffer and the number of updates per collector batch;
+    each new transition is forced into exactly one of those updates."""
+    frames = cfg.collector.frames_per_batch
+    updates = max(round(cfg.optim.utd_ratio * frames), 1)
+    buffer = make_replay_buffer(
+        capacity=cfg.buffer.capacity, batch_size=cfg.buffer.batch_size, alpha=cfg.buffer.alpha,
+        beta=cfg.buffer.beta, eps=cfg.buffer.eps, num_envs=cfg.collector.num_workers,
+        forced_per_batch=forced_per_update(frames, updates))
+    return buffer, updates
+
+
+def make_nstep(cfg: DictConfig) -> MultiStep | None:
+    """``loss.n_steps``-step targets for the buffer (``None`` for 1): TorchRL's ``MultiStep``
+    writes ``steps_to_next_obs``, which the value estimator turns into ``gamma ** n``."""
+    return MultiStep(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
