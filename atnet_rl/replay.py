@@ -1,9 +1,8 @@
 """Prioritised combined experience replay for TorchRL replay buffers.
 
 Proportional prioritised replay (Schaul et al. 2015) plus Combined Experience Replay (Zhang &
-Sutton 2017): every new transition is in a training batch right after it arrives. The sampler
-is a :class:`~torchrl.data.replay_buffers.PrioritizedSampler` subclass, so its sum/min segment
-trees, priority updates and state (``state_dict`` / ``dumps``) are TorchRL's own.
+Sutton 2017: every new transition is in a batch right after it arrives), on TorchRL's own
+:class:`~torchrl.data.replay_buffers.PrioritizedSampler`; ``docs/replay.md`` explains the design.
 """
 
 from __future__ import annotations
@@ -38,31 +37,15 @@ def _check_non_negative(name: str, value: float) -> None:
 class PrioritizedCombinedSampler(PrioritizedSampler):
     r"""Proportional prioritised sampler that puts every new transition in a batch right away.
 
-    Proportional part (Schaul et al. 2015): item ``i`` is drawn with probability
-    :math:`P(i) = p_i^\alpha / \sum_j p_j^\alpha` with :math:`p_i = |\delta_i| + \epsilon`, where
-    :math:`\delta_i` is the value stored under ``priority_key`` (``"td_error"``); its importance
-    weight is :math:`w_i = (p_i^\alpha / \min_j p_j^\alpha)^{-\beta}`, in (0, 1]. Written items
-    enter with the largest priority seen so far.
-
-    Combined part (Zhang & Sutton 2017, one update per env step: every transition is replayed
-    once, right after it arrives). A collector hands over many transitions and several updates
-    follow, so the sampler keeps the transitions of each write in a queue, in time order, and
-    every :meth:`sample` forces the next ``forced_per_batch`` of them into the **last** entries of
-    the batch (the batch keeps its size). Set ``forced_per_batch = ceil(frames_per_batch /
-    updates_per_batch)`` and every new transition is forced exactly once over the updates that
-    follow its write. A write replaces what is left of the queue, so the random frames written
-    before learning starts do not make every later forced item lag behind. Once the queue is
-    empty, the newest
-    transition of each env fills the forced places (classic CER). Forced items get the weight a
-    proportional draw of them would get.
-    ``docs/replay.md`` gives the reasons for each choice.
-
-    ``ReplayBuffer.extend`` tells the sampler the indices it wrote (:meth:`extend`). Which item of
-    a write belongs to which env and time depends on how the collector's batch was flattened:
-    ``layout="env_major"`` (default) for ``data.reshape(-1)`` of a ``[num_envs, T]`` batch,
-    ``"time_major"`` for a ``[T, num_envs]`` one. A write must hold a multiple of ``num_envs``
-    items. Draws use the buffer's generator when it has one, else torch's global generator.
-    Priorities that are NaN or inf raise ``ValueError``.
+    Item ``i`` is drawn with probability :math:`P(i) = p_i^\alpha / \sum_j p_j^\alpha`, where
+    :math:`p_i = |\delta_i| + \epsilon` and :math:`\delta_i` is the value under ``priority_key``;
+    its weight is :math:`w_i = (p_i^\alpha / \min_j p_j^\alpha)^{-\beta}`, in (0, 1]. Written
+    items enter with the largest priority seen so far. Each write (:meth:`extend`; an ``add`` is a
+    write of one) replaces the queue of new transitions with its own, in time order; every
+    :meth:`sample` puts the next ``forced_per_batch`` of them in the **last** places of the batch,
+    and once the queue is empty the newest transition of each env. Forced items get the weight a
+    proportional draw of them would get. Draws use the buffer's generator, else torch's global
+    one. ``docs/replay.md`` gives the reasons for each choice.
 
     Args:
         max_capacity (int): the storage capacity (number of transitions).
@@ -70,9 +53,10 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         beta (float): importance-sampling exponent, >= 0 (0 turns the correction off).
         eps (float, optional): added to ``|td_error|``, > 0, so no item has zero priority.
             Defaults to ``1e-6``.
-        num_envs (int, optional): number of envs writing to the buffer. Defaults to ``1``.
-        layout (str, optional): ``"env_major"`` or ``"time_major"``, the order of the flattened
-            writes (see above). Defaults to ``"env_major"``.
+        num_envs (int, optional): number of envs writing to the buffer; a write must hold a
+            multiple of it. Defaults to ``1``.
+        layout (str, optional): ``"env_major"`` (default): writes are ``data.reshape(-1)`` of a
+            ``[num_envs, T]`` batch; ``"time_major"``: of a ``[T, num_envs]`` one.
         priority_key (str, optional): the key the priorities are read from; used in error
             messages. Defaults to ``"td_error"``.
         forced_per_batch (int, optional): new transitions forced into each batch. Defaults to
@@ -110,10 +94,8 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         forced_per_batch = num_envs if forced_per_batch is None else forced_per_batch
         _check_int("forced_per_batch", forced_per_batch, 1)
         if num_envs > max_capacity:
-            raise ValueError(
-                f"num_envs ({num_envs}) must not exceed max_capacity ({max_capacity}): the newest "
-                "transition of every env must fit in the storage"
-            )
+            raise ValueError(f"num_envs ({num_envs}) must not exceed max_capacity ({max_capacity})"
+                             ": the newest transition of every env must fit in the storage")
         _check_non_negative("alpha", alpha)
         _check_non_negative("beta", beta)
         if not eps > 0:
@@ -147,36 +129,30 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         return self._queue.clone()
 
     def _enqueue(self, index: torch.Tensor) -> None:
-        # A write replaces what is left: transitions written while nothing samples (the random
-        # frames before learning starts) would otherwise queue up and every later forced item
-        # would lag that far behind the newest data.
+        # A write replaces what is left (docs/replay.md: "What is forced, and when").
         self._queue = index.clone()
 
     def add(self, index: int | torch.Tensor) -> None:
         super().add(index)
         index = torch.as_tensor(index, dtype=torch.long).reshape(-1)
         if index.numel() != 1:
-            raise ValueError(
-                f"{type(self).__name__} needs a 1-D storage; add() got index {index.tolist()}"
-            )
+            raise ValueError(f"{type(self).__name__} needs a 1-D storage; add() got index "
+                             f"{index.tolist()}")
         self._set_newest(torch.cat([self._newest[1:], index]))
         self._enqueue(index)
 
     def extend(self, index: torch.Tensor | tuple) -> None:
         super().extend(index)
         if not isinstance(index, torch.Tensor) or index.ndim != 1:
-            raise ValueError(
-                f"{type(self).__name__} needs a 1-D storage with a flat batch of transitions; "
-                f"extend() got index {index!r}"
-            )
+            raise ValueError(f"{type(self).__name__} needs a 1-D storage with a flat batch of "
+                             f"transitions; extend() got index {index!r}")
         count = index.numel()
         if count == 0:
             return
         if count % self.num_envs:
-            raise ValueError(
-                f"a write of {count} transitions is not a multiple of num_envs={self.num_envs}; "
-                f"extend the buffer with a flattened [num_envs, T] ({self.layout}) batch"
-            )
+            raise ValueError(f"a write of {count} transitions is not a multiple of num_envs="
+                             f"{self.num_envs}; extend the buffer with a flattened [num_envs, T] "
+                             f"({self.layout}) batch")
         index = index.to("cpu", torch.long)
         # [T, num_envs]: time first, so the queue forces the envs' transitions in time order
         steps = index.view(self.num_envs, -1).T if self.layout == "env_major" else index.view(
@@ -205,9 +181,7 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         Args:
             index (int or torch.Tensor): storage indices; -1 entries are skipped (TorchRL's rule).
             priority (float or torch.Tensor): new priorities, one per index or a scalar.
-
-        Keyword Args:
-            storage (Storage, optional): passed on to ``PrioritizedSampler.update_priority``.
+            storage (Storage, optional, keyword-only): passed on to the parent's method.
 
         Raises:
             ValueError: if any priority is NaN or inf; nothing is updated then.
@@ -216,11 +190,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         # a finite sum proves every entry finite, at a quarter of the cost of isfinite().all()
         bad = 0 if math.isfinite(priority.sum()) else int((~torch.isfinite(priority)).sum())
         if bad:
-            raise ValueError(
-                f"{bad} of {priority.numel()} priorities under "
-                f"{self.priority_key!r} are NaN or inf; the loss diverged or wrote a bad "
-                f"{self.priority_key!r} into the batch"
-            )
+            raise ValueError(f"{bad} of {priority.numel()} priorities under {self.priority_key!r} "
+                             f"are NaN or inf; the loss diverged or wrote a bad "
+                             f"{self.priority_key!r} into the batch")
         super().update_priority(index, priority.abs(), storage=storage)
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
@@ -234,29 +206,25 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
             ``(index [batch_size], {"priority_weight": [batch_size]})``.
         """
         if storage.ndim != 1:
-            raise ValueError(
-                f"{type(self).__name__} needs a 1-D storage, got one of shape {storage.shape}"
-            )
+            raise ValueError(f"{type(self).__name__} needs a 1-D storage, got one of shape "
+                             f"{storage.shape}")
         size = len(storage)
         if size == 0:
             raise RuntimeError("Cannot sample from an empty storage.")
         if batch_size < self.forced_per_batch:
-            raise ValueError(
-                f"batch_size ({batch_size}) is smaller than the {self.forced_per_batch} new "
-                f"transitions (forced_per_batch) that every batch must hold"
-            )
+            raise ValueError(f"batch_size ({batch_size}) is smaller than the "
+                             f"{self.forced_per_batch} new transitions (forced_per_batch) that "
+                             f"every batch must hold")
         forced, queue = self._next_forced()
         if forced.numel() and int(forced.max()) >= size:
-            raise RuntimeError(
-                f"forced indices {forced.tolist()} lie beyond the {size} stored items: the "
-                "storage was changed without the sampler seeing the writes"
-            )
+            raise RuntimeError(f"forced indices {forced.tolist()} lie beyond the {size} stored "
+                               "items: the storage was changed without the sampler seeing the "
+                               "writes")
         p_sum = self._sum_tree.query(0, size)
         p_min = self._min_tree.query(0, size)
         if p_sum <= 0 or p_min <= 0:
-            raise RuntimeError(
-                f"priorities of the {size} stored items must be > 0, got sum {p_sum}, min {p_min}"
-            )
+            raise RuntimeError(f"priorities of the {size} stored items must be > 0, got sum "
+                               f"{p_sum}, min {p_min}")
         # float32: the dtype of the trees (TorchRL's float64 trees reject float priorities)
         mass = torch.rand(batch_size - forced.numel(), generator=self._rng)
         drawn = torch.as_tensor(self._sum_tree.scan_lower_bound(mass.mul_(p_sum)))
@@ -265,9 +233,8 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         tree_value = self._tree_value(index)
         zero = tree_value == 0
         while zero.any():
-            # a slot that never got a priority (0 in the sum tree, ignored by the min tree) was
-            # hit: step back to a written one, as TorchRL does. Written slots, the forced ones
-            # included, always hold a priority > 0.
+            # a slot with no priority yet (0 in the sum tree) was hit: step back to a written one,
+            # as TorchRL does; written slots, the forced ones included, always hold a priority > 0
             index = torch.where(zero, index - 1, index)
             if (index < 0).any():
                 raise RuntimeError("no slot with a priority > 0 found below a sampled index")
@@ -317,10 +284,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
     def loads(self, path: str | Path) -> None:
         file_path = Path(path).absolute() / _NEWEST_FILE
         if not file_path.exists():
-            raise ValueError(
-                f"{file_path} is missing: {path} was not written by "
-                f"{type(self).__name__}.dumps (a plain PrioritizedSampler dump has no CER state)"
-            )
+            raise ValueError(f"{file_path} is missing: {path} was not written by "
+                             f"{type(self).__name__}.dumps (a plain PrioritizedSampler dump has "
+                             "no CER state)")
         with open(file_path) as file:
             metadata = json.load(file)
         self._check_loaded(metadata.get("num_envs"), metadata.get("layout"), str(file_path))
@@ -330,10 +296,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
 
     def _check_loaded(self, num_envs: Any, layout: Any, source: str) -> None:
         if num_envs != self.num_envs or layout != self.layout:
-            raise ValueError(
-                f"{source} holds CER state for num_envs={num_envs}, layout={layout!r}; this "
-                f"sampler has num_envs={self.num_envs}, layout={self.layout!r}"
-            )
+            raise ValueError(f"{source} holds CER state for num_envs={num_envs}, "
+                             f"layout={layout!r}; this sampler has num_envs={self.num_envs}, "
+                             f"layout={self.layout!r}")
 
 
 def make_replay_buffer(
@@ -352,51 +317,40 @@ def make_replay_buffer(
 ) -> TensorDictReplayBuffer:
     r"""Builds a prioritised combined replay buffer ready for ``torchrl.objectives.DDPGLoss``.
 
-    The buffer is a ``TensorDictReplayBuffer`` with ``priority_key="td_error"`` and a
-    :class:`PrioritizedCombinedSampler`. Every ``rb.sample()`` returns ``batch_size`` transitions
-    with an ``"index"`` and a ``"priority_weight"`` entry; DDPGLoss weights its losses by
-    ``"priority_weight"`` and writes ``"td_error"`` into the batch, and
-    ``rb.update_tensordict_priority(batch)`` then sets the new priorities (in TorchRL 0.14.1
-    ``rb.update_priority(batch)`` raises a ``TypeError``: it wants ``(index, priority)``).
-    Prefetching is off: a prefetched batch is drawn before the newest data is written, which
-    would defeat CER. A NaN or inf ``td_error`` raises ``ValueError`` from
-    ``update_tensordict_priority``; from ``extend`` (data that carries ``td_error``), TorchRL
-    re-raises it as a ``RuntimeError`` whose ``__cause__`` is that ``ValueError``.
-
-    Note that DDPGLoss writes the *squared* TD error under ``"td_error"``, so with it the
-    priority is :math:`\delta^2 + \epsilon` and ``alpha`` acts on :math:`\delta^2`:
-    ``alpha=0.3`` gives Schaul et al.'s :math:`|\delta|^{0.6}` (up to ``eps``).
-
-    Extend the buffer with the collector's batch flattened, ``rb.extend(data.reshape(-1))``
-    (``layout="env_major"``); see :class:`PrioritizedCombinedSampler`.
+    A ``TensorDictReplayBuffer`` with ``priority_key="td_error"``, prefetching off and a
+    :class:`PrioritizedCombinedSampler`; extend it with the collector's batch flattened,
+    ``rb.extend(data.reshape(-1))``. ``rb.sample()`` returns ``batch_size`` transitions with
+    ``"index"`` and ``"priority_weight"``; once the loss has written ``"td_error"`` (DDPGLoss: the
+    squared TD error, see ``docs/replay.md``), ``rb.update_tensordict_priority(batch)`` sets it.
 
     Args:
         capacity (int): maximum number of transitions, >= 1.
         batch_size (int): transitions per ``rb.sample()``, in ``[forced_per_batch, capacity]``.
         alpha (float, optional): priority exponent, >= 0. Defaults to ``0.6``.
-        beta (float, optional): importance-sampling exponent, >= 0. Anneal it through
-            ``rb.sampler.beta``. Defaults to ``0.4``.
+        beta (float, optional): importance-sampling exponent, >= 0 (anneal ``rb.sampler.beta``).
+            Defaults to ``0.4``.
         eps (float, optional): added to ``|td_error|``, > 0. Defaults to ``1e-6``.
-        num_envs (int, optional): parallel envs writing to the buffer (their newest transitions
-            fill the forced places once the queue of new ones is empty).
-            Defaults to ``1``.
+        num_envs (int, optional): parallel envs writing to the buffer. Defaults to ``1``.
         device (str or torch.device, optional): device of the stored tensors (the priority trees
             stay on the CPU). Defaults to ``"cpu"``.
-        storage (str, optional): ``"lazy_tensor"`` (``LazyTensorStorage``, in memory) or
-            ``"lazy_memmap"`` (``LazyMemmapStorage``, memory-mapped files, for image
-            transitions that do not fit in RAM). Defaults to ``"lazy_tensor"``.
-        layout (str, optional): ``"env_major"`` or ``"time_major"``, how writes are flattened.
-            Defaults to ``"env_major"``.
+        storage (str, optional): ``"lazy_tensor"`` (``LazyTensorStorage``, in memory, default) or
+            ``"lazy_memmap"`` (``LazyMemmapStorage``, memory-mapped files).
+        layout (str, optional): ``"env_major"`` (default) or ``"time_major"``, how writes are
+            flattened (see :class:`PrioritizedCombinedSampler`).
         scratch_dir (str or Path, optional): directory of the memory-mapped files
             (``storage="lazy_memmap"`` only). Defaults to a temporary directory.
-        generator (torch.Generator, optional): RNG for sampling; ``None`` uses torch's global
-            generator (seeded by ``torch.manual_seed``).
+        generator (torch.Generator, optional): RNG for sampling; ``None``: torch's global one.
         forced_per_batch (int, optional): new transitions forced into each batch;
             ``ceil(frames_per_batch / updates_per_batch)`` forces each exactly once. Defaults to
             ``num_envs``.
 
     Returns:
         TensorDictReplayBuffer: the buffer; ``rb.sampler`` is the PrioritizedCombinedSampler.
+
+    Raises:
+        ValueError: on an argument out of range or ``scratch_dir`` without ``"lazy_memmap"``;
+            later, from ``rb.update_tensordict_priority``, on a NaN or inf ``"td_error"`` (from
+            ``rb.extend`` of data that carries one, TorchRL raises a ``RuntimeError`` from it).
 
     Examples:
         >>> import torch
@@ -422,10 +376,8 @@ def make_replay_buffer(
         _check_int("forced_per_batch", forced_per_batch, 1)
     forced = num_envs if forced_per_batch is None else forced_per_batch
     if forced > batch_size:
-        raise ValueError(
-            f"{forced} forced new transitions (forced_per_batch, default num_envs) must not "
-            f"exceed batch_size ({batch_size})"
-        )
+        raise ValueError(f"{forced} forced new transitions (forced_per_batch, default num_envs) "
+                         f"must not exceed batch_size ({batch_size})")
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
     if scratch_dir is not None and storage != "lazy_memmap":

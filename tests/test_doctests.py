@@ -14,7 +14,9 @@ MODULES = sorted(info.name for info in pkgutil.walk_packages(atnet_rl.__path__, 
 
 # Modules whose examples are their main documentation: an example lost in an edit fails here.
 WITH_EXAMPLES = {
-    "atnet_rl.losses", "atnet_rl.metrics", "atnet_rl.replay", "atnet_rl.nets",
+    "atnet_rl.losses", "atnet_rl.metrics", "atnet_rl.metrics.alignment",
+    "atnet_rl.metrics.classification", "atnet_rl.metrics.kendall", "atnet_rl.metrics.neighbours",
+    "atnet_rl.replay", "atnet_rl.nets",
     "atnet_rl.nets.atnet", "atnet_rl.nets.tcn", "atnet_rl.nets.factory",
     "atnet_rl.transforms.embedding", "atnet_rl.transforms.expert_reward", "atnet_rl.files",
     "atnet_rl.train_state", "atnet_rl.config", "atnet_rl.transforms.time_feature",
