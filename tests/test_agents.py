@@ -251,3 +251,54 @@ def test_exploration_anneals_from_sigma_to_sigma_end():
     assert noise.sigma.item() == pytest.approx(0.625)
     noise.step(100)
     assert noise.sigma.item() == pytest.approx(0.25)  # sigma_end / sigma, times the std 0.4
+
+
+def random_transitions(n: int, obs: int = 3, act: int = 2) -> TensorDict:
+    return TensorDict({
+        "observation": torch.randn(n, obs), "action": torch.rand(n, act) * 2 - 1,
+        "next": {"observation": torch.randn(n, obs), "reward": torch.randn(n, 1),
+                 "done": torch.zeros(n, 1, dtype=torch.bool),
+                 "terminated": torch.zeros(n, 1, dtype=torch.bool)},
+    }, [n])
+
+
+def flat(module: torch.nn.Module) -> torch.Tensor:
+    return torch.cat([p.detach().flatten() for p in module.parameters()])
+
+
+@pytest.mark.parametrize("kind", ["ddpg", "td3"])
+def test_learner_updates_the_critic_every_step_and_the_actor_as_its_kind_says(kind):
+    from atnet_rl.agents import Learner, make_critic
+    from atnet_rl.replay import make_replay_buffer
+
+    torch.manual_seed(0)
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    actor, critic = make_actor(3, spec, hidden_sizes=(8,)), make_critic(3, 2, hidden_sizes=(8,))
+    learner = Learner(actor, critic, spec, kind=kind, policy_delay=2)
+    buffer = make_replay_buffer(100, 8, forced_per_batch=1)
+    buffer.extend(random_transitions(40))
+    priorities_before = torch.as_tensor(buffer.sampler._sum_tree[torch.arange(40)]).clone()
+    actor_changes = []
+    for _ in range(4):
+        before_actor, before_critic = flat(learner.loss.actor_network_params), flat(
+            learner.loss.value_network_params if kind == "ddpg" else
+            learner.loss.qvalue_network_params)
+        metrics = learner.update(buffer, 1)
+        after_critic = flat(learner.loss.value_network_params if kind == "ddpg" else
+                            learner.loss.qvalue_network_params)
+        assert not torch.equal(before_critic, after_critic)
+        actor_changes.append(not torch.equal(before_actor, flat(learner.loss.actor_network_params)))
+    assert metrics["updates"] == 4 and learner.updates == 4
+    # DDPG moves the actor every update, TD3 every policy_delay-th (updates 0 and 2)
+    assert actor_changes == ([True] * 4 if kind == "ddpg" else [True, False, True, False])
+    # the sampled items got the batch's new priorities
+    assert (torch.as_tensor(buffer.sampler._sum_tree[torch.arange(40)]) != priorities_before).any()
+
+
+def test_learner_rejects_an_unknown_kind():
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    from atnet_rl.agents import Learner, make_critic
+
+    with pytest.raises(ValueError, match=r"loss kind must be one of \('ddpg', 'td3'\)"):
+        Learner(make_actor(3, spec, hidden_sizes=(4,)), make_critic(3, 2, hidden_sizes=(4,)), spec,
+                kind="sac")
