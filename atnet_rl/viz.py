@@ -291,6 +291,38 @@ def validation_curve_figure(
     return _finish_line_plot(fig, ax, "training iteration", ylabel, title, path)
 
 
+def evaluation_curve_figure(
+    curves: Mapping[str, Sequence[Mapping[str, float]]],
+    path: str | os.PathLike,
+    target: float = 0.8,
+    title: str | None = None,
+) -> Path:
+    """Success rate (solid) and mean beads in the target (dashed) of each evaluation against
+    training frames, one colour per run; rows hold ``frames``, ``success_rate`` and
+    ``mean_beads_in_target`` (the DDPG recipe's ``evaluations``).
+
+    Examples:
+        >>> import tempfile, os
+        >>> rows = [{"frames": 2000, "success_rate": 0.1, "mean_beads_in_target": 0.2}]
+        >>> path = os.path.join(tempfile.mkdtemp(), "e.png")
+        >>> evaluation_curve_figure({"AT-Net": rows}, path).name
+        'e.png'
+    """
+    if not curves:
+        raise ValueError("curves is empty: pass at least one run name -> evaluation rows")
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    for i, (name, rows) in enumerate(curves.items()):
+        frames = [r["frames"] for r in rows]
+        ax.plot(frames, [r["success_rate"] for r in rows], color=f"C{i}", marker=".",
+                label=f"{name}: success rate")
+        ax.plot(frames, [r["mean_beads_in_target"] for r in rows], color=f"C{i}",
+                linestyle="--", label=f"{name}: mean beads in target")
+    ax.axhline(target, color="grey", linestyle=":", linewidth=1.0, label=f"target {target:g}")
+    ax.set_ylim(-0.02, 1.02)
+    return _finish_line_plot(fig, ax, "training frames", "fraction", title, path)
+
+
 def alignment_by_phase_figure(
     phases: Mapping[str, Sequence[float]], path: str | os.PathLike, title: str | None = None
 ) -> Path:

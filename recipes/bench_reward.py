@@ -368,7 +368,8 @@ def report(name: str, result: dict[str, Any]) -> None:
         value = f"{t['value']}" if key == "hack" else _fmt(t["value"], ".3f")
         target = f"{t['op']} {t['target']:g}"
         print(f"  {'PASS' if t['pass'] else 'FAIL'}  {labels[key]}: {value} (target {target})")
-    print(f"  {'PASS' if result['pass'] else 'FAIL'}  {name}: all targets")
+    verdict = "all targets met" if result["pass"] else "not every target met"
+    print(f"  {'PASS' if result['pass'] else 'FAIL'}  {name}: {verdict}")
 
 
 def main(argv: list[str] | None = None) -> dict:

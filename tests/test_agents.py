@@ -116,6 +116,24 @@ def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, wid
                           -rollout["next", "joint_pos"].norm(dim=-1))
 
 
+def test_parallel_workers_run_their_own_episode_seeds(net):
+    video = ExpertVideo(np.zeros((5, 32, 32, 3), np.uint8), np.zeros((5, 6)), envs.__path__[0])
+    env = make_pour_env(ATNetEmbedding(net), alignment_target("joints", video), image_size=32,
+                        policy_camera="third_person_0", num_beads=4, max_episode_steps=3,
+                        layout_seed=5, seed=3, num_workers=2)
+    try:
+        first = env.reset()["joint_pos"]
+    finally:
+        env.close()
+    # worker i's first episode is episode 0 of seed + i * WORKER_SEED_STRIDE
+    from atnet_rl.agents.imitation_env import WORKER_SEED_STRIDE
+
+    for worker in range(2):
+        single = start_poses(seed=3 + worker * WORKER_SEED_STRIDE, first_episode=0, episodes=1)
+        assert np.allclose(first[worker].numpy(), single[0], atol=1e-5)
+    assert not torch.equal(first[0], first[1])
+
+
 # -- reward sources: the expert's own trajectory scores 0, one step late exactly the definition --
 
 

@@ -12,20 +12,17 @@
 from __future__ import annotations
 
 import csv
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from atnet_rl import viz
 from atnet_rl.agents.ddpg import EVALUATION_KEYS, Progress
 from atnet_rl.agents.expert_video import ExpertVideo
 from atnet_rl.agents.policy_evaluation import write_side_by_side_video
 from atnet_rl.agents.throughput import StageTimer, format_seconds
-from atnet_rl.files import atomic_open, atomic_path, write_json
+from atnet_rl.files import atomic_open, write_json
 
 EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)
 
@@ -42,32 +39,6 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
         "env_frames_per_second": frames / collect if collect else 0.0,
         "frames_per_second_with_learning": frames / (collect + learning) if collect else 0.0,
     }
-
-
-def evaluation_curve_figure(
-    curves: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path, title: str | None = None
-) -> Path:
-    """Success rate (solid) and mean beads in the target (dashed) of each evaluation vs frames."""
-    fig = Figure(figsize=(6.4, 4.0))
-    ax = fig.subplots()
-    for i, (name, rows) in enumerate(curves.items()):
-        frames = [r["frames"] for r in rows]
-        ax.plot(frames, [r["success_rate"] for r in rows], color=f"C{i}", marker=".",
-                label=f"{name}: success rate")
-        ax.plot(frames, [r["mean_beads_in_target"] for r in rows], color=f"C{i}",
-                linestyle="--", label=f"{name}: mean beads in target")
-    ax.axhline(0.8, color="grey", linestyle=":", linewidth=1.0, label="target: 8 of 10")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("training frames")
-    ax.set_ylabel("fraction")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, bbox_inches="tight")
-    return Path(path)
 
 
 def write_run_outputs(
@@ -92,7 +63,7 @@ def write_run_outputs(
             writer.writeheader()
             writer.writerows(progress.evaluations)
         outputs["evaluations"] = run_dir / "evaluations.csv"
-        outputs["eval_curve"] = evaluation_curve_figure(
+        outputs["eval_curve"] = viz.evaluation_curve_figure(
             {label: progress.evaluations}, run_dir / "eval_curve.png",
             title="DDPG on the pour world: deterministic evaluations during training")
     rewards = [e["reward"] for e in progress.episodes]
@@ -120,7 +91,7 @@ def write_comparison(base: Path, runs: dict[str, dict[str, Any]], window: int) -
     evaluations = {k: s["evaluations"] for k, s in table.items() if s["evaluations"]}
     outputs = {"figure": figure}
     if evaluations:
-        outputs["eval_figure"] = evaluation_curve_figure(
+        outputs["eval_figure"] = viz.evaluation_curve_figure(
             evaluations, base / "eval_curves.png", title="Deterministic evaluations: AT-Net vs TCN")
     outputs["json"] = write_json(base / "comparison.json", table, default=str)
     rows = [

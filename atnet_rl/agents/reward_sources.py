@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from atnet_rl.agents.expert_video import ExpertVideo, ExpertVideoError
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
+from atnet_rl.transforms import ATNetEmbedding, embed_trajectory
 
 REWARD_SOURCES = ("embedding", "joints", "state")
 SOURCE_KEYS = {"embedding": "atnet_embedding", "joints": "joint_pos", "state": "task_state"}
@@ -109,7 +109,7 @@ def alignment_target(
     if source == "embedding":
         if embedding is None:
             raise ValueError("reward.source=embedding needs the embedding transform")
-        trajectory = ExpertAlignmentReward.from_frames(expert.frames, embedding).expert
+        trajectory = embed_trajectory(expert.frames, embedding)
         return AlignmentTarget(source, SOURCE_KEYS[source], trajectory)
     if source == "joints":
         if expert.joint_pos is None:

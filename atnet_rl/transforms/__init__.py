@@ -2,7 +2,7 @@
 the reward."""
 
 from atnet_rl.transforms.embedding import ATNetEmbedding
-from atnet_rl.transforms.expert_reward import ExpertAlignmentReward
+from atnet_rl.transforms.expert_reward import ExpertAlignmentReward, embed_trajectory
 from atnet_rl.transforms.time_feature import TimeFeature
 
-__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "TimeFeature"]
+__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "TimeFeature", "embed_trajectory"]

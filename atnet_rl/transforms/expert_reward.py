@@ -18,6 +18,21 @@ from atnet_rl.transforms.embedding import ATNetEmbedding
 _EMBED_CHUNK = 64
 
 
+def embed_trajectory(frames: torch.Tensor | np.ndarray, embedding: ATNetEmbedding) -> torch.Tensor:
+    """The expert trajectory ``[T, D]`` (CPU) of frames ``uint8 [T, H, W, 3]`` (RGB), embedded in
+    chunks by the same preprocessing and network as the env's observations."""
+    frames = torch.as_tensor(frames)
+    if frames.dtype != torch.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+        raise ValueError(
+            f"expert frames must be uint8 [T, H, W, 3]; got dtype {frames.dtype}, shape "
+            f"{tuple(frames.shape)}"
+        )
+    if frames.shape[0] == 0:
+        raise ValueError("expert frames are empty (T = 0)")
+    with torch.no_grad():
+        return torch.cat([embedding.embed(chunk) for chunk in frames.split(_EMBED_CHUNK)]).cpu()
+
+
 class ExpertAlignmentReward(Transform):
     """Rewards the agent for looking like the expert video at the same time step.
 
@@ -133,19 +148,10 @@ class ExpertAlignmentReward(Transform):
     ) -> ExpertAlignmentReward:
         """Builds the reward from expert frames ``uint8 [T, H, W, 3]`` (RGB) and ``embedding``.
 
-        The frames go through the same preprocessing and network as the env's observations.
+        The frames go through the same preprocessing and network as the env's observations
+        (:func:`embed_trajectory`).
         """
-        frames = torch.as_tensor(frames)
-        if frames.dtype != torch.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
-            raise ValueError(
-                f"expert frames must be uint8 [T, H, W, 3]; got dtype {frames.dtype}, shape "
-                f"{tuple(frames.shape)}"
-            )
-        if frames.shape[0] == 0:
-            raise ValueError("expert frames are empty (T = 0)")
-        with torch.no_grad():
-            expert = torch.cat([embedding.embed(chunk) for chunk in frames.split(_EMBED_CHUNK)])
-        return cls(expert.cpu(), **kwargs)
+        return cls(embed_trajectory(frames, embedding), **kwargs)
 
     @classmethod
     def from_video(
