@@ -49,6 +49,7 @@ its demos and reuses none of their seeds.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
@@ -544,6 +545,17 @@ def _run_job(args: tuple[DemoJob, str, int, int, int]) -> tuple[str, dict[str, A
     return f"{job.split}/{job.name}", meta
 
 
+def _recorded(path: Path, job: DemoJob) -> bool:
+    """Whether ``job``'s demo is complete at ``path`` and was seen by today's cameras (a demo of
+    an earlier camera framing is recorded again)."""
+    from atnet_rl.data import demo_exists
+
+    if not demo_exists(path):
+        return False
+    meta = json.loads((path / "meta.json").read_text())
+    return meta.get("camera_specs") == _camera_specs(job.cameras)
+
+
 def make_dataset(
     root: str | os.PathLike,
     preset: str | DatasetPreset = "default",
@@ -554,7 +566,8 @@ def make_dataset(
     max_episode_steps: int = 100,
     progress: bool = True,
 ) -> Path:
-    """Record a whole dataset under ``root/<split>/<name>/``; demos already there are skipped.
+    """Record a whole dataset under ``root/<split>/<name>/``; demos already there are skipped
+    (unless recorded with other camera specs: those are recorded again).
 
     Each demo is written to a temporary name and renamed when complete (``write_demo``), so a killed
     run leaves no half-written demo and a rerun finishes the rest.
@@ -572,10 +585,8 @@ def make_dataset(
     Returns:
         ``root`` as a Path.
     """
-    from atnet_rl.data import demo_exists
-
     root = Path(root)
-    jobs = [j for j in dataset_jobs(preset, seed) if not demo_exists(root / j.split / j.name)]
+    jobs = [j for j in dataset_jobs(preset, seed) if not _recorded(root / j.split / j.name, j)]
     args = [(j, str(root), image_size, num_beads, max_episode_steps) for j in jobs]
     bar = tqdm(total=len(args), desc=f"demos -> {root}", disable=not progress, unit="demo")
     try:

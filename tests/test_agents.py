@@ -1,6 +1,8 @@
 """atnet_rl.agents and the time feature: specs on real envs, reward sources on constructed cases,
 seeded episodes, the learner's pieces and the evaluation summary."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -320,3 +322,28 @@ def test_learner_rejects_an_unknown_kind():
     with pytest.raises(ValueError, match=r"loss kind must be one of \('ddpg', 'td3'\)"):
         Learner(make_actor(3, spec, hidden_sizes=(4,)), make_critic(3, 2, hidden_sizes=(4,)), spec,
                 kind="sac")
+
+
+def test_learning_rates_follow_the_half_cosine_and_a_resumed_learner_continues_it():
+    from atnet_rl.agents import Learner, make_critic
+    from atnet_rl.replay import make_replay_buffer
+
+    torch.manual_seed(0)
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    actor, critic = make_actor(3, spec, hidden_sizes=(8,)), make_critic(3, 2, hidden_sizes=(8,))
+    learner = Learner(actor, critic, spec, lr_actor=1e-3, lr_critic=2e-3, lr_decay_to=0.2,
+                      total_updates=8)
+    buffer = make_replay_buffer(100, 8, forced_per_batch=1)
+    buffer.extend(random_transitions(40))
+    factors = []
+    for _ in range(3):
+        factors.append(learner.update(buffer, 4)["lr_factor"])
+    # each call sets the rates for its updates from the count before it: 0, 4, 8 of 8 updates
+    assert factors == pytest.approx([1.0, 0.6, 0.2])
+    assert learner.optim_actor.param_groups[0]["lr"] == pytest.approx(2e-4)
+    assert learner.optim_critic.param_groups[0]["lr"] == pytest.approx(4e-4)
+    assert learner.lr_factor() == pytest.approx(0.2)  # held past the schedule's end
+    resumed = Learner(make_actor(3, spec, hidden_sizes=(8,)), make_critic(3, 2, hidden_sizes=(8,)),
+                      spec, lr_decay_to=0.2, total_updates=16)
+    resumed.load_state_dict(learner.state_dict())
+    assert resumed.lr_factor() == pytest.approx(0.2 + 0.8 * 0.5 * (1 + math.cos(math.pi * 12 / 16)))

@@ -7,6 +7,7 @@ import pytest
 
 import envs
 from atnet_rl.data import MultiViewVideos, demo_exists
+from envs.cameras import camera_spec
 from envs.recording import DatasetPreset, dataset_jobs
 
 
@@ -86,3 +87,21 @@ def test_make_dataset_resumes_and_ignores_worker_count(tmp_path):
     assert {p.name for p in (one / "train").iterdir()} == {
         "pour_0000", "failed_miss_0000", "play_random_0000", "play_perturbed_0001"
     }
+
+
+def test_make_dataset_records_again_a_demo_seen_by_other_cameras(tmp_path):
+    import json
+
+    preset = DatasetPreset(train=2, train_failed=0, val=0, test=0, test_unseen=0)
+    kwargs = dict(preset=preset, image_size=16, max_episode_steps=4, progress=False, workers=1)
+    root = envs.make_dataset(tmp_path, **kwargs)
+    old, current = (root / j.split / j.name for j in dataset_jobs(preset))
+    meta = json.loads((old / "meta.json").read_text())
+    camera = next(iter(meta["camera_specs"]))
+    meta["camera_specs"][camera]["fov_deg"] = 50.0  # as an earlier framing recorded it
+    (old / "meta.json").write_text(json.dumps(meta))
+    stamp = os.stat(current / "meta.json").st_mtime_ns
+    envs.make_dataset(root, **kwargs)
+    rerecorded = json.loads((old / "meta.json").read_text())["camera_specs"][camera]
+    assert rerecorded["fov_deg"] == camera_spec(camera).fov_deg != 50.0
+    assert os.stat(current / "meta.json").st_mtime_ns == stamp  # the up-to-date demo is kept

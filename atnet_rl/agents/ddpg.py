@@ -76,6 +76,10 @@ class Learner:
             target + (1 - eps) * online).
         lr_actor, lr_critic, weight_decay: Adam's.
         max_grad_norm: gradient clipping per network; 0 turns it off.
+        lr_decay_to: the learning rates at ``total_updates`` as a fraction of their start values,
+            reached along a half cosine (1: constant). Computed from the update count, so a
+            resumed run follows the same schedule.
+        total_updates: the updates of the whole run (the schedule's length).
         policy_noise, noise_clip, policy_delay: ``td3`` only.
     """
 
@@ -90,6 +94,8 @@ class Learner:
     lr_critic: float = 1e-3
     weight_decay: float = 0.0
     max_grad_norm: float = 10.0
+    lr_decay_to: float = 1.0
+    total_updates: int = 1
     policy_noise: float = 0.2
     noise_clip: float = 0.5
     policy_delay: int = 2
@@ -148,9 +154,20 @@ class Learner:
             torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
         optimizer.step()
 
+    def lr_factor(self) -> float:
+        """The learning rates' current fraction of their start values."""
+        progress = min(self.updates / max(self.total_updates, 1), 1.0)
+        cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
+        return self.lr_decay_to + (1.0 - self.lr_decay_to) * cosine
+
     def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
         """``count`` updates on batches of ``buffer``; returns the mean losses."""
         value_total = actor_total = 0.0
+        factor = self.lr_factor()
+        pairs = ((self.optim_actor, self.lr_actor), (self.optim_critic, self.lr_critic))
+        for optimizer, lr in pairs:
+            for group in optimizer.param_groups:
+                group["lr"] = lr * factor
         for k in range(count):
             batch = buffer.sample()
             actor_step = (self.updates + k) % self.policy_delay == 0
@@ -162,7 +179,7 @@ class Learner:
         self.updates += count
         count = max(count, 1)
         return {"loss_value": value_total / count, "loss_actor": actor_total / count,
-                "updates": self.updates}
+                "updates": self.updates, "lr_factor": factor}
 
     def state_dict(self) -> dict[str, Any]:
         return {"loss": self.loss.state_dict(), "optim_actor": self.optim_actor.state_dict(),

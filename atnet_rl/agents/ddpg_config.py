@@ -158,6 +158,7 @@ class OptimConfig:
     weight_decay: float = MISSING
     utd_ratio: float = MISSING
     max_grad_norm: float = MISSING
+    lr_decay_to: float = MISSING
 
 
 @dataclass

@@ -67,7 +67,9 @@ def make_agent(
         gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function,
         target_update_eps=cfg.loss.target_update_eps, lr_actor=cfg.optim.lr_actor,
         lr_critic=cfg.optim.lr_critic, weight_decay=cfg.optim.weight_decay,
-        max_grad_norm=cfg.optim.max_grad_norm)
+        max_grad_norm=cfg.optim.max_grad_norm, lr_decay_to=cfg.optim.lr_decay_to,
+        total_updates=round(cfg.optim.utd_ratio * max(
+            cfg.collector.total_frames - cfg.collector.init_random_frames, 1)))
     return actor, policy, learner
 
 

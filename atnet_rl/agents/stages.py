@@ -61,6 +61,8 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         check_reward_source(cfg.reward.source, user_video=cfg.expert.video is not None)
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    if not 0.0 < cfg.optim.lr_decay_to <= 1.0:
+        raise ConfigError(f"optim.lr_decay_to must be in (0, 1], got {cfg.optim.lr_decay_to!r}")
     if cfg.env.policy_camera not in envs.SEEN_CAMERAS:
         raise ConfigError(
             f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
@@ -117,6 +119,16 @@ def dataset_seeds(root: Path) -> set[int]:
     return seeds
 
 
+def _stale_expert(meta: dict, camera: str) -> bool:
+    """An expert demo recorded before the task state was kept, or with other camera specs."""
+    from envs.cameras import camera_spec
+
+    spec = camera_spec(camera)
+    recorded = meta.get("camera_specs", {}).get(camera, {})
+    return "task_state" not in meta or recorded.get("eye") != list(spec.eye) or (
+        recorded.get("target") != list(spec.target) or recorded.get("fov_deg") != spec.fov_deg)
+
+
 def ensure_expert(cfg: DictConfig, dataset: Path, user_video: ExpertVideo | None) -> ExpertVideo:
     """The expert video: the user's, or one recorded from the policy camera with a seed that no
     demo of the embedding's dataset uses (the embedding never trained on it)."""
@@ -133,8 +145,8 @@ def ensure_expert(cfg: DictConfig, dataset: Path, user_video: ExpertVideo | None
     name = f"seed{seed}_{cfg.env.policy_camera}_{size}px_{steps}steps_{failure or 'success'}"
     directory = Path(cfg.run.root) / "experts" / name
     meta = directory / "meta.json"
-    if meta.is_file() and "task_state" not in json.loads(meta.read_text()):
-        shutil.rmtree(directory)  # recorded before the task state was kept: record it again
+    if meta.is_file() and _stale_expert(json.loads(meta.read_text()), cfg.env.policy_camera):
+        shutil.rmtree(directory)
     if not meta.is_file():
         record_expert_demo(directory, seed, cfg.env.policy_camera, size, cfg.env.num_beads,
                            steps, failure=failure)

@@ -115,6 +115,8 @@ optim:
   weight_decay: 0.0         # Adam weight decay (both)
   utd_ratio: 0.5            # gradient updates per collected frame
   max_grad_norm: 10.0       # gradient clipping (0: off)
+  lr_decay_to: 1.0          # both learning rates fall along a half cosine to this fraction of their
+                            # start values by the last update (1: constant)
 
 logger:
   use_wandb: true           # mirror metrics.csv to wandb (offline unless logged in; WANDB_MODE=disabled: off)
