@@ -91,6 +91,21 @@ def load_embedding_config(
                        layers=[variant] if variant is not None else [], schema=job_schema(job))
 
 
+def training_record(data: MultiViewVideos) -> dict[str, Any]:
+    """What a checkpoint keeps of its training demos' meta.json: ``cameras``, the camera specs
+    (eye, target, field of view) by camera, and ``demo_seeds``, their reset seeds; both empty for
+    videos without them (a user's own data set). An env whose cameras differ is told so before it
+    uses the embedding, and an expert video is checked to be none of the training demos."""
+    cameras: dict[str, dict[str, Any]] = {}
+    seeds: set[int] = set()
+    for index in range(len(data)):
+        meta = data.meta(index)
+        cameras.update(meta.get("camera_specs", {}))
+        if meta.get("seed") is not None:
+            seeds.add(int(meta["seed"]))
+    return {"cameras": cameras, "demo_seeds": sorted(seeds)}
+
+
 class EmbeddingTrainer:
     """Trains one embedding net on time-contrastive batches of ``cfg``'s dataset.
 
@@ -119,6 +134,7 @@ class EmbeddingTrainer:
             torch.set_num_threads(cfg.train.num_threads)
         self.device = resolve_device(cfg.train.device, self.distributed.local_rank)
         train_data = self._open(cfg.data.train_split, "data.train_split")
+        self.record = training_record(train_data)
         self.val_data = self._open(cfg.data.val_split, "data.val_split")
         seed = cfg.seed
         torch.manual_seed(seed)  # the net's initial weights
@@ -313,7 +329,7 @@ class EmbeddingTrainer:
             checkpoint = {
                 **self.net.checkpoint(), **self.state.as_dict(),
                 "optimizer": self.optimizer.state_dict(), "rng": rngs,
-                "world_size": dist.world_size, "name": self.cfg.run.name,
+                "world_size": dist.world_size, "name": self.cfg.run.name, **self.record,
                 "train_config": to_dict(self.cfg),
             }
             if improved:

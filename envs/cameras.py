@@ -12,6 +12,13 @@
 
 All third-person cameras look down at ``PITCH_DEG`` and share one field of view. Cameras are fixed
 in the world (the robot base offset moves the robot, not the cameras).
+
+Framing: every camera is aimed at the cups (``WORKSPACE_CENTRE`` lies between the source cup's pour
+point and the target cup ranges, ``pour_env.TARGET_X_RANGE`` / ``TARGET_Y_RANGE``) with a narrow
+field of view (``FOV_DEG``), so that the cups fill the frame and the beads and the tilt are several
+pixels even at 64 px; the upper arm is partly out of frame (its pose is in the agent's joint
+angles). An earlier wider framing (50 degrees, aimed at ``(0.36, 0.05, 0.14)``) showed the whole
+arm and left each bead one or two pixels at 64 px.
 """
 
 from __future__ import annotations
@@ -23,9 +30,9 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
-WORKSPACE_CENTRE = (0.36, 0.05, 0.14)
+WORKSPACE_CENTRE = (0.42, 0.03, 0.21)
 PITCH_DEG = 35.0
-FOV_DEG = 50.0
+FOV_DEG = 32.0
 SEEN_YAWS = (20.0, -20.0, 60.0, -60.0)
 SEEN_DISTANCES = (0.85, 0.7, 1.0)
 UNSEEN_YAWS = (0.0, 40.0, -40.0)
@@ -65,7 +72,7 @@ def _grid(prefix: str, yaws: tuple[float, ...], distances: tuple[float, ...]) ->
 
 # Behind the robot base and over its left shoulder (+y): the expert pours towards +y, so from here
 # the target cup is in front of the arm during the pour instead of hidden behind it.
-_FIRST_PERSON_SPEC = CameraSpec("first_person", (-0.1, 0.45, 0.8), (0.4, -0.02, 0.12), 50.0)
+_FIRST_PERSON_SPEC = CameraSpec("first_person", (-0.1, 0.45, 0.8), (0.44, 0.03, 0.18), 32.0)
 _SEEN = _grid("third_person", SEEN_YAWS, SEEN_DISTANCES)
 _UNSEEN = _grid("unseen", UNSEEN_YAWS, UNSEEN_DISTANCES)
 

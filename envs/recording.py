@@ -147,7 +147,9 @@ def _check_cameras(cameras: Sequence[str], what: str) -> list[str]:
     return cameras
 
 
-def _camera_specs(cameras: Sequence[str]) -> dict[str, dict[str, Any]]:
+def camera_specs(cameras: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """What a demo's meta.json keeps of each camera (eye, target, field of view, orbit yaw and
+    distance), by name: two recordings saw the same images only if these are equal."""
     return {
         name: {
             "eye": list(camera_spec(name).eye),
@@ -276,7 +278,7 @@ def record_demo(
         "seed": int(seed),
         "expert_seed": int(expert_seed),
         "cameras": list(cameras),
-        "camera_specs": _camera_specs(cameras),
+        "camera_specs": camera_specs(cameras),
         "failure": failure,
         **_outcome(rollout, num_beads),
     }
@@ -421,7 +423,7 @@ def play_rollout(
         "motion_seed": int(motion_seed),
         "expert_seed": int(motion_seed) if kind == "perturbed" else None,
         "cameras": list(cameras),
-        "camera_specs": _camera_specs(cameras),
+        "camera_specs": camera_specs(cameras),
         "failure": None,
         "play": True,
         "play_kind": kind,
@@ -553,7 +555,7 @@ def _recorded(path: Path, job: DemoJob) -> bool:
     if not demo_exists(path):
         return False
     meta = json.loads((path / "meta.json").read_text())
-    return meta.get("camera_specs") == _camera_specs(job.cameras)
+    return meta.get("camera_specs") == camera_specs(job.cameras)
 
 
 def make_dataset(

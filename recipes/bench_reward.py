@@ -3,7 +3,8 @@
 Before a long DDPG run, check the reward it will learn from. In the expert video's scene
 (``env.layout=expert`` of ``ddpg_pour.yaml``), this rolls out episodes and scores each with
 ``ExpertAlignmentReward`` (normalised, scale 1, window 0: the recipe's rule up to its constant
-``reward.scale``) for every scorer asked for:
+``reward.scale``; ``--windows 0 3`` also scores each with ``reward.window=3``) for every scorer
+asked for:
 
 - ``--checkpoint C``: the paper's reward, ``reward.source=embedding`` with embedding ``C``
   (scorer name: the path),
@@ -242,10 +243,10 @@ def ceiling_target(source: str, reference: Episode) -> AlignmentTarget:
     raise ValueError(f"unknown ceiling {source!r}; expected one of {list(CEILINGS)}")
 
 
-def make_reward(target: AlignmentTarget) -> ExpertAlignmentReward:
-    """The recipe's reward transform for ``target`` at scale 1, normalised, window 0."""
+def make_reward(target: AlignmentTarget, window: int = 0) -> ExpertAlignmentReward:
+    """The recipe's reward transform for ``target`` at scale 1, normalised."""
     return ExpertAlignmentReward(target.trajectory, in_key=target.key, normalize=True,
-                                 weights=target.weights)
+                                 weights=target.weights, window=window)
 
 
 def ceiling_rewards(episode: Episode, source: str, reward: ExpertAlignmentReward) -> np.ndarray:
@@ -384,6 +385,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--episodes", type=int, default=5,
                         help="episodes per group (the reward issue asks for at least 5)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the policies' jitter and noise")
+    parser.add_argument("--windows", nargs="+", type=int, default=[0],
+                        help="reward.window values to score each scorer with (0: the paper's rule)")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--out", default="runs/bench_reward", help="output folder")
     args = parser.parse_args(argv)
@@ -410,12 +413,17 @@ def main(argv: list[str] | None = None) -> dict:
     beads = np.array([e.beads for e in episodes]).reshape(len(GROUPS), args.episodes)
 
     scorers: dict[str, Callable[[Episode], np.ndarray]] = {}
-    for path, embedding in embeddings.items():
-        reward = ExpertAlignmentReward.from_frames(reference.pixels, embedding, normalize=True)
-        scorers[path] = lambda e, emb=embedding, r=reward: episode_rewards(e.pixels, emb, r)
-    for source in ceilings:
-        reward = make_reward(ceiling_target(source, reference))
-        scorers[f"ceiling:{source}"] = lambda e, s=source, r=reward: ceiling_rewards(e, s, r)
+    for w in dict.fromkeys(args.windows):
+        tag = f" (window {w})" if w else ""
+        for path, embedding in embeddings.items():
+            reward = ExpertAlignmentReward.from_frames(reference.pixels, embedding,
+                                                       normalize=True, window=w)
+            scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
+                e.pixels, emb, r)
+        for source in ceilings:
+            reward = make_reward(ceiling_target(source, reference), window=w)
+            scorers[f"ceiling:{source}{tag}"] = lambda e, s=source, r=reward: ceiling_rewards(
+                e, s, r)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

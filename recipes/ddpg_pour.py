@@ -44,6 +44,9 @@ from atnet_rl.agents.report import print_report, write_comparison, write_run_out
 from atnet_rl.agents.stages import (
     LABELS,
     check_inputs,
+    checkpoint_seeds,
+    dataset_seeds,
+    embedding_source,
     ensure_demos,
     ensure_embedding,
     ensure_expert,
@@ -168,10 +171,16 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     stages, started = StageTimer(), time.perf_counter()
-    with stages.stage("demos"):
-        dataset = ensure_demos(cfg)
+    sources = {name: embedding_source(cfg, name) for name in architectures}
+    dataset, demo_seeds = None, set()
+    for source in sources.values():
+        demo_seeds |= checkpoint_seeds(source) if source is not None else set()
+    if None in sources.values():
+        with stages.stage("demos"):
+            dataset = ensure_demos(cfg)
+        demo_seeds |= dataset_seeds(dataset)
     with stages.stage("expert"):
-        expert = ensure_expert(cfg, dataset, user_video)
+        expert = ensure_expert(cfg, demo_seeds, user_video)
     base = Path(cfg.run.root) / cfg.run.name
     runs = {}
     for name in architectures:

@@ -24,11 +24,15 @@ from atnet_rl.agents import (
     load_training_state,
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.stages import EmbeddingMismatchError, check_inputs
+from atnet_rl.agents.stages import EmbeddingMismatchError, check_inputs, embedding_source
+from atnet_rl.assets import shipped_checkpoint
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import write_demo
-from atnet_rl.nets import TCN, ATNet, ImageSizeError
+from atnet_rl.files import torch_save
+from atnet_rl.nets import TCN, ATNet, ImageSizeError, load_embedding_net
+from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.replay import make_replay_buffer
+from envs.recording import camera_specs
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ddpg_pour.py"
@@ -41,7 +45,7 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
     return [
         "env.image_size=32", "env.num_beads=6", f"env.max_episode_steps={STEPS}",
         "demos.counts.train=2", "demos.counts.train_failed=0", "demos.counts.val=1",
-        "demos.workers=1",
+        "demos.workers=1", "embedding.train=true",
         "embedding.iterations=2", "embedding.eval_every=2",
         "embedding.overrides=[data.steps_per_sequence=4,data.window=12,train.progress=false]",
         f"collector.total_frames={4 * STEPS}", f"collector.frames_per_batch={STEPS}",
@@ -221,6 +225,52 @@ def test_embedding_of_another_architecture(tmp_path):
     TCN(backbone="small", image_size=32).save(path)
     with pytest.raises(EmbeddingMismatchError, match="holds a TCN embedding, expected ATNet"):
         checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+
+
+def test_the_shipped_embedding_fits_the_default_env():
+    cfg = load_config(CONFIG, [], schema=DDPGConfig)
+    path = embedding_source(cfg, "atnet")
+    assert path == shipped_checkpoint("atnet") and path.is_file()
+    net = load_embedding_net(path)
+    assert net.image_size == cfg.env.image_size == 64 and net.architecture == "ATNet"
+    checkpoint = read_checkpoint(path)
+    assert cfg.env.policy_camera in checkpoint["cameras"] and cfg.expert.seed not in set(
+        checkpoint["demo_seeds"])
+    check_inputs(cfg, ["atnet"])  # the default run's checks pass with it
+    assert path.stat().st_size < 8 * 2**20  # a few MB in the repository
+
+
+def test_the_shipped_embedding_at_another_image_size_says_to_train_one(tmp_path):
+    with pytest.raises(ImageSizeError, match="64 px.*32 px.*the shipped atnet embedding; "
+                                             "embedding.train=true"):
+        checked(tmp_path, "embedding.train=false")
+
+
+def checkpoint_with_cameras(tmp_path: Path, cameras: dict) -> Path:
+    checkpoint = {**ATNet(backbone="small", image_size=32).checkpoint(), "cameras": cameras}
+    torch_save(checkpoint, tmp_path / "net.pt")
+    return tmp_path / "net.pt"
+
+
+def test_embedding_trained_with_another_camera_framing(tmp_path):
+    old = camera_specs(["third_person_0"])
+    old["third_person_0"]["fov_deg"] = 50.0
+    path = checkpoint_with_cameras(tmp_path, old)
+    with pytest.raises(EmbeddingMismatchError, match="another camera framing"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+
+
+def test_embedding_trained_without_the_policy_camera(tmp_path):
+    path = checkpoint_with_cameras(tmp_path, camera_specs(["first_person", "third_person_3"]))
+    with pytest.raises(EmbeddingMismatchError, match=r"\['first_person', 'third_person_3'\], "
+                                                     "not on the env's policy camera"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+    checked(tmp_path, f"embedding.checkpoints.atnet={path}", "env.policy_camera=third_person_3")
+
+
+def test_embedding_train_must_be_a_boolean(tmp_path):
+    with pytest.raises(ConfigError, match="embedding.train must be true or false"):
+        check_inputs(load_config(CONFIG, ["embedding.train=sometimes"]), ["atnet"])
 
 
 def test_short_expert_video_warns_and_uses_its_last_frame(tmp_path):

@@ -19,18 +19,22 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from atnet_rl.assets import KEPT_KEYS, ship
 from atnet_rl.config import ConfigError
 from atnet_rl.data import MultiViewVideos, frames_to_tensor, write_demo
 from atnet_rl.evaluation import evaluate_checkpoints, iterations_to_reach
+from atnet_rl.files import torch_save
 from atnet_rl.metrics import alignment_error, classification_error, kendall_tau
 from atnet_rl.nets import ATNet, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.train import compare_embeddings, load_embedding_config, train_embedding
 from atnet_rl.train_state import TrainState
+from envs.recording import camera_specs
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO / "recipes" / "configs" / "embedding"
 FRAMES, SIZE = 20, 32
+CAMERAS = ["first_person", "third_person_0"]
 
 
 def synthetic_demo(seed: int, labelled: bool = True) -> tuple[list[np.ndarray], list[dict]]:
@@ -63,7 +67,8 @@ def dataset(tmp_path_factory) -> Path:
         for i in range(count):
             views, labels = synthetic_demo(10 * s + i)
             write_demo(root / split / f"demo{i}", views, labels,
-                       {"cameras": ["first_person", "third_person_0"]})
+                       {"cameras": CAMERAS, "camera_specs": camera_specs(CAMERAS),
+                        "seed": 10 * s + i})
     return root
 
 
@@ -126,6 +131,25 @@ def test_run_directory_holds_config_metrics_and_checkpoints(trained):
     assert best["step"] == result.best_step
     assert best["best_val_error"] == min(h["val_alignment_error"] for h in last["history"])
     assert isinstance(load_embedding_net(run / "best.pt"), ATNet)
+    # what the demos' meta.json say of the train split, for the env's checks
+    assert best["cameras"] == camera_specs(CAMERAS) and best["demo_seeds"] == [0, 1, 2, 3]
+
+
+def test_shipping_keeps_the_net_and_its_training_record_only(trained, tmp_path):
+    result, _, _ = trained
+    shipped = ship(result.run_dir / "best.pt", "atnet", tmp_path / "net.pt")
+    kept = read_checkpoint(shipped)
+    assert "optimizer" not in kept and "rng" not in kept
+    assert set(kept) <= set(KEPT_KEYS) and kept["cameras"] == camera_specs(CAMERAS)
+    original = load_embedding_net(result.run_dir / "best.pt").state_dict()
+    for key, value in load_embedding_net(shipped).state_dict().items():
+        assert torch.equal(value, original[key])
+    with pytest.raises(ValueError, match="not a shipped 'tcn'"):
+        ship(result.run_dir / "best.pt", "tcn", tmp_path / "tcn.pt")
+    bare = tmp_path / "bare.pt"
+    torch_save({**kept, "cameras": {}}, bare)
+    with pytest.raises(ValueError, match="names no training cameras"):
+        ship(bare, "atnet", tmp_path / "again.pt")
 
 
 def test_finished_run_is_reused(dataset, trained):

@@ -80,6 +80,7 @@ class EmbeddingCheckpoints:
 @dataclass
 class EmbeddingConfig:
     architecture: str = MISSING
+    train: bool = MISSING
     checkpoints: EmbeddingCheckpoints = field(default_factory=EmbeddingCheckpoints)
     config_dir: str = MISSING
     output_root: str = MISSING

@@ -16,15 +16,24 @@ from omegaconf import DictConfig
 
 from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
 from atnet_rl.agents.reward_sources import check_reward_source
+from atnet_rl.assets import shipped_checkpoint
 from atnet_rl.config import ConfigError
-from atnet_rl.nets import EmbeddingNet, architecture_class, check_image_size, load_embedding_net
+from atnet_rl.nets import (
+    EmbeddingNet,
+    ImageSizeError,
+    architecture_class,
+    check_image_size,
+    load_embedding_net,
+)
+from atnet_rl.nets.checkpoint import read_checkpoint
 
 ARCHITECTURES = ("atnet", "tcn")  # the config's names (atnet_rl.nets.architecture_class)
 LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
 class EmbeddingMismatchError(ValueError):
-    """The embedding checkpoint holds another architecture than the one asked for."""
+    """The embedding checkpoint holds another architecture than the one asked for, or was trained
+    on other cameras than the env's."""
 
 
 def check_embedding(net: EmbeddingNet, architecture: str, image_size: int, source: str) -> None:
@@ -80,18 +89,40 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             f"collector.frames_per_batch={cfg.collector.frames_per_batch} must be a multiple of "
             f"collector.num_workers={cfg.collector.num_workers}"
         )
+    if not isinstance(cfg.embedding.train, bool):
+        raise ConfigError(f"embedding.train must be true or false, got {cfg.embedding.train!r}")
     for name in architectures:
-        path = cfg.embedding.checkpoints[name]
-        if path is not None:
-            if not Path(path).is_file():
-                raise FileNotFoundError(f"embedding.checkpoints.{name}={path} does not exist")
-            check_embedding(load_embedding_net(path), name, cfg.env.image_size, str(path))
+        path = embedding_source(cfg, name)
+        if path is None:
+            continue
+        if not path.is_file():
+            what = (f"embedding.checkpoints.{name}={path}" if cfg.embedding.checkpoints[name]
+                    else f"the shipped {name} embedding {path} (a broken installation?)")
+            raise FileNotFoundError(f"{what} does not exist")
+        checkpoint = read_checkpoint(path)
+        try:
+            check_embedding(load_embedding_net(checkpoint), name, cfg.env.image_size, str(path))
+            check_cameras(checkpoint, cfg.env.policy_camera, str(path))
+        except (EmbeddingMismatchError, ImageSizeError) as err:
+            if cfg.embedding.checkpoints[name] is not None:
+                raise
+            raise type(err)(f"{err} (the shipped {name} embedding; embedding.train=true trains "
+                            "one for this env instead)") from None
     if cfg.expert.video is None:
         return None
     if cfg.expert.fps is not None and not cfg.expert.fps > 0:
         raise ConfigError(f"expert.fps must be a positive number, got {cfg.expert.fps!r}")
     return load_expert_video(cfg.expert.video, cfg.env.max_episode_steps,
                              image_size=cfg.env.image_size, fps=cfg.expert.fps)
+
+
+def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
+    """The checkpoint the run uses for ``architecture``: the user's (``embedding.checkpoints``),
+    else the shipped one unless ``embedding.train``; None when it is to be trained here."""
+    given = cfg.embedding.checkpoints[architecture]
+    if given is not None:
+        return Path(given)
+    return None if cfg.embedding.train else shipped_checkpoint(architecture)
 
 
 def ensure_demos(cfg: DictConfig) -> Path:
@@ -110,7 +141,8 @@ def ensure_demos(cfg: DictConfig) -> Path:
 
 
 def dataset_seeds(root: Path) -> set[int]:
-    """The reset seeds of every demo of the dataset (from their meta.json)."""
+    """The reset seeds of every demo of the dataset (from their meta.json); with
+    :func:`checkpoint_seeds`, what an expert video must not be."""
     seeds = set()
     for meta in root.glob("*/*/meta.json"):
         seed = json.loads(meta.read_text()).get("seed")
@@ -121,25 +153,52 @@ def dataset_seeds(root: Path) -> set[int]:
 
 def _stale_expert(meta: dict, camera: str) -> bool:
     """An expert demo recorded before the task state was kept, or with other camera specs."""
-    from envs.cameras import camera_spec
+    from envs.recording import camera_specs
 
-    spec = camera_spec(camera)
-    recorded = meta.get("camera_specs", {}).get(camera, {})
-    return "task_state" not in meta or recorded.get("eye") != list(spec.eye) or (
-        recorded.get("target") != list(spec.target) or recorded.get("fov_deg") != spec.fov_deg)
+    recorded = meta.get("camera_specs", {}).get(camera)
+    return "task_state" not in meta or recorded != camera_specs([camera])[camera]
 
 
-def ensure_expert(cfg: DictConfig, dataset: Path, user_video: ExpertVideo | None) -> ExpertVideo:
-    """The expert video: the user's, or one recorded from the policy camera with a seed that no
-    demo of the embedding's dataset uses (the embedding never trained on it)."""
+def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
+    """Raises :class:`EmbeddingMismatchError` unless the embedding in ``checkpoint`` was trained
+    on demos seen by ``camera`` as the env has it (same eye, target and field of view). A
+    checkpoint that names no cameras (trained on a user's videos) is taken as it is."""
+    from envs.recording import camera_specs
+
+    trained = checkpoint.get("cameras") or {}
+    if not trained:
+        return
+    if camera not in trained:
+        raise EmbeddingMismatchError(
+            f"{source} was trained on the cameras {sorted(trained)}, not on the env's policy "
+            f"camera {camera!r} (env.policy_camera): pick one of those or train an embedding "
+            "for it (embedding.train=true)"
+        )
+    if trained[camera] != camera_specs([camera])[camera]:
+        raise EmbeddingMismatchError(
+            f"{source} was trained on {camera!r} placed at {trained[camera]}, the env has it at "
+            f"{camera_specs([camera])[camera]} (another camera framing): train an embedding for "
+            "these cameras (embedding.train=true)"
+        )
+
+
+def checkpoint_seeds(path: Path) -> set[int]:
+    """The reset seeds of the demos an embedding checkpoint was trained on (``demo_seeds``)."""
+    return {int(seed) for seed in read_checkpoint(path).get("demo_seeds", [])}
+
+
+def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
+                  user_video: ExpertVideo | None) -> ExpertVideo:
+    """The expert video: the user's, or one recorded from the policy camera with a seed that
+    none of ``demo_seeds`` (the embeddings' training demos) is."""
     steps, size = cfg.env.max_episode_steps, cfg.env.image_size
     if user_video is not None:
         return user_video
     seed = cfg.expert.seed
-    if seed in dataset_seeds(dataset):
+    if seed in demo_seeds:
         raise ConfigError(
-            f"expert.seed={seed} is the seed of a demo in {dataset}: the expert video must be one "
-            "the embedding never trained on; pick another expert.seed"
+            f"expert.seed={seed} is the seed of a demo the embedding trained on: the expert "
+            "video must be one it never saw; pick another expert.seed"
         )
     failure = cfg.expert.failure
     name = f"seed{seed}_{cfg.env.policy_camera}_{size}px_{steps}steps_{failure or 'success'}"
@@ -153,13 +212,16 @@ def ensure_expert(cfg: DictConfig, dataset: Path, user_video: ExpertVideo | None
     return load_expert_video(directory, steps, image_size=size)
 
 
-def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path, config_dir: Path) -> Path:
-    """The embedding checkpoint: the given one, or trained here (and reused when present)."""
+def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
+                     config_dir: Path) -> Path:
+    """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
+    (and reused when present)."""
     from atnet_rl.train import load_embedding_config, train_embedding
 
-    given = cfg.embedding.checkpoints[architecture]
-    if given is not None:
-        return Path(given)
+    source = embedding_source(cfg, architecture)
+    if source is not None:
+        return source
+    assert dataset is not None, "an embedding trained here needs the demos"
     size = cfg.env.image_size
     overrides = [
         f"seed={cfg.seed}",

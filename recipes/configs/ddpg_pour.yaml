@@ -41,18 +41,22 @@ demos:
     val: 4                  # expert pours for the embedding's early stopping
     test: 0                 # not needed by this recipe (recipes/evaluate_embedding.py uses them)
     test_unseen: 0          # idem, unseen cameras
-    train_play: 0   # play demos (random and perturbed-expert motions, half each) added to train
+    train_play: 24          # play demos (random and perturbed-expert motions, half each) added to train:
+                            # poses an agent visits, embedded by what they look like (docs/results.md)
   workers: 2                # processes recording demos
 
 embedding:
   architecture: atnet       # atnet (AT-Net) or tcn (multi-view TCN baseline)
-  checkpoints:              # trained embedding checkpoints; null: train one here (reused in runs/)
+  train: false              # false: an architecture with a shipped checkpoint (atnet_rl.assets: AT-Net,
+                            # docs/results.md says how it was made) starts from it; true: train one here
+                            # from the demos below. An architecture that ships none is trained here.
+  checkpoints:              # your own embedding checkpoints; null: the shipped one or one trained here
     atnet: null             # an ATNet checkpoint (best.pt of atnet_rl.train) at env.image_size
     tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
   config_dir: recipes/configs/embedding  # train_embedding configs (base.yaml + atnet.yaml / tcn.yaml); relative to the repo
   output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/
-  iterations: 800           # embedding training iterations (train.max_iterations; early stopping may end sooner)
-  eval_every: 100           # validation alignment error every so many iterations (train.eval_every)
+  iterations: 6000          # embedding training iterations (train.max_iterations; early stopping may end sooner)
+  eval_every: 250           # validation alignment error every so many iterations (train.eval_every)
   paper_preset: false       # true: the embedding trainer's preset=paper (Inception-v3 at 299 px)
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
   overrides: []             # extra key=value overrides for the embedding trainer's config

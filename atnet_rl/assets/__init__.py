@@ -1,0 +1,59 @@
+"""Embedding checkpoints shipped with the package, so that the default DDPG run spends its time on
+RL instead of training an embedding first.
+
+``SHIPPED`` names, per architecture of the DDPG recipe (``embedding.architecture``), the file in
+this folder; docs/results.md ("The shipped embedding") gives the command and data that reproduce
+each one. Each holds the net (``config``, ``state_dict``) and what it was trained on (``cameras``,
+``demo_seeds``, ``train_config``), without optimizer state.
+
+Examples:
+    >>> from atnet_rl.assets import shipped_checkpoint
+    >>> shipped_checkpoint("atnet").name
+    'atnet_pour_64px.pt'
+    >>> shipped_checkpoint("resnet") is None
+    True
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from atnet_rl.files import torch_save
+from atnet_rl.nets import load_embedding_net
+from atnet_rl.nets.checkpoint import read_checkpoint
+
+SHIPPED = {"atnet": "atnet_pour_64px.pt"}
+FOLDER = Path(__file__).parent
+
+# What a shipped file keeps of a trainer's checkpoint (atnet_rl.train); the rest (optimizer,
+# RNG states) only matters to resume training.
+KEPT_KEYS = ("architecture", "config", "state_dict", "cameras", "demo_seeds", "train_config",
+             "best_val_error", "best_step", "history")
+
+
+def shipped_checkpoint(architecture: str) -> Path | None:
+    """The shipped checkpoint of ``architecture`` (``"atnet"``, ``"tcn"``), None if none ships."""
+    name = SHIPPED.get(architecture)
+    return FOLDER / name if name is not None else None
+
+
+def ship(source: str | Path, architecture: str, target: str | Path | None = None) -> Path:
+    """Write the trainer checkpoint ``source`` (a ``best.pt``) as ``architecture``'s shipped
+    checkpoint (or to ``target``), keeping only ``KEPT_KEYS``; returns the written path. Raises
+    ValueError when it names no cameras (the env could not check it) or is not
+    ``architecture``."""
+    checkpoint = read_checkpoint(source)
+    net = load_embedding_net(checkpoint)
+    target = Path(target) if target is not None else shipped_checkpoint(architecture)
+    if target is None or net.architecture.lower() != architecture:
+        raise ValueError(f"{source} holds a {net.architecture}, not a shipped {architecture!r}")
+    if not checkpoint.get("cameras"):
+        raise ValueError(f"{source} names no training cameras: train it on recorded demos")
+    torch_save({key: checkpoint[key] for key in KEPT_KEYS if key in checkpoint}, target)
+    return target
+
+
+if __name__ == "__main__":
+    # python -m atnet_rl.assets runs/train_embedding/<run>/best.pt atnet
+    print(ship(sys.argv[1], sys.argv[2]))
