@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import tqdm
 from omegaconf import DictConfig
+from torchrl.envs import EnvBase
 
 from atnet_rl.agents import (
     NOT_FOR_BUFFER,
@@ -39,7 +40,13 @@ from atnet_rl.agents import (
     strip_for_buffer,
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.factories import make_agent, make_buffer, make_envs, make_nstep
+from atnet_rl.agents.factories import (
+    make_agent,
+    make_buffer,
+    make_cluster,
+    make_envs,
+    make_nstep,
+)
 from atnet_rl.agents.report import print_report, write_comparison, write_run_outputs
 from atnet_rl.agents.stages import (
     LABELS,
@@ -72,7 +79,7 @@ def train_ddpg(
         first_episode = len(checkpoint.peek()["progress"]["episodes"])
     net, train_env, eval_env = make_envs(cfg, embedding_checkpoint, expert, first_episode)
 
-    actor, policy, learner = make_agent(cfg, train_env)
+    actor, policy, learner = make_agent(cfg, eval_env)
     buffer, updates_per_batch = make_buffer(cfg)
     nstep = make_nstep(cfg)
     frames_per_batch = cfg.collector.frames_per_batch
@@ -85,11 +92,15 @@ def train_ddpg(
                        use_wandb=cfg.logger.use_wandb,
                        resume_step=progress.frames if state else None)
     total_frames = cfg.collector.total_frames
-    collector = None
+    collector, threads = None, torch.get_num_threads()
+    timer = StageTimer()
+    timer.load_state_dict(progress.seconds)
     if progress.frames < total_frames:
-        collector = make_collector(
-            train_env, policy, frames_per_batch, total_frames - progress.frames,
-            max(cfg.collector.init_random_frames - progress.frames, 0))
+        with timer.stage("collector_start"):
+            collector = make_collector(
+                train_env, policy, frames_per_batch, total_frames - progress.frames,
+                max(cfg.collector.init_random_frames - progress.frames, 0),
+                backend=cfg.collector.backend, cluster=make_cluster(cfg))
     if state is not None:  # after the collector, which draws from torch's RNG when it is built
         torch.set_rng_state(state["torch_rng"])
 
@@ -98,15 +109,12 @@ def train_ddpg(
                                expert.joint_pos, cfg.eval.success_threshold,
                                keep_frames=keep_frames, seed=seed)
 
-    timer = StageTimer()
-    timer.load_state_dict(progress.seconds)
     every, save_every = cfg.eval.every_frames, cfg.run.checkpoint_every_frames
     bar = tqdm.tqdm(total=total_frames, initial=progress.frames, desc="ddpg frames", unit="frame")
     start = time.perf_counter()
     for data in collector or ():
         timer.add("collect", time.perf_counter() - start)
         policy[-1].step(data.numel())
-        collector.update_policy_weights_()
         bar.update(data.numel())
         for episode in progress.add_batch(data):
             logger.log(episode, step=progress.frames)
@@ -117,6 +125,9 @@ def train_ddpg(
         if progress.frames >= cfg.collector.init_random_frames:
             with timer.stage("learning"):
                 metrics.update(learner.update(buffer, updates_per_batch))
+        # The next batch is collected with the weights just learned (the single backend runs
+        # this very policy; the others get a copy of its weights now).
+        collector.update_policy_weights_()
         if every and progress.frames % every < frames_per_batch:
             with timer.stage("eval"):
                 result = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()
@@ -133,7 +144,9 @@ def train_ddpg(
     bar.close()
     if collector is not None:
         collector.shutdown()
-    train_env.close(raise_if_closed=False)
+    torch.set_num_threads(threads)  # MultiSyncCollector's shutdown raises this process's count
+    if isinstance(train_env, EnvBase):  # the other backends' envs lived in their workers
+        train_env.close(raise_if_closed=False)
 
     # The final evaluation, on start poses no evaluation during training saw, of the actor with
     # the best evaluation return (the reward the agent is trained on; the beads are not used).

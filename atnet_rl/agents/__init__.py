@@ -5,8 +5,10 @@
 - :mod:`~atnet_rl.agents.reward_sources`: what the reward compares (embedding, joints, task
   state) and the expert's trajectory of it.
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
-- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the collector, the
-  best actor and the checkpoint.
+- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the best actor and
+  the checkpoint.
+- :mod:`~atnet_rl.agents.collectors`: the collector of each ``collector.backend`` (one process,
+  several processes, a Ray cluster) and the checks of the backend's inputs.
 - :mod:`~atnet_rl.agents.expert_video`: reading, checking and recording the expert video.
 - :mod:`~atnet_rl.agents.policy_evaluation`: deterministic evaluation, joint-trajectory
   distance, the side-by-side video.
@@ -17,13 +19,19 @@
 """
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
+from atnet_rl.agents.collectors import (
+    BACKENDS,
+    RayCluster,
+    check_address_answers,
+    check_backend,
+    make_collector,
+)
 from atnet_rl.agents.ddpg import (
     BestActor,
     Learner,
     Progress,
     TrainingCheckpoint,
     forced_per_update,
-    make_collector,
     strip_for_buffer,
 )
 from atnet_rl.agents.expert_video import (
@@ -40,6 +48,7 @@ from atnet_rl.agents.imitation_env import (
     SeededEpisodes,
     make_base_env,
     make_pour_env,
+    make_worker_env,
     state_keys,
 )
 from atnet_rl.agents.policy_evaluation import (
@@ -58,6 +67,7 @@ from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 
 __all__ = [
+    "BACKENDS",
     "EMBEDDING_KEY",
     "NOT_FOR_BUFFER",
     "REWARD_SOURCES",
@@ -68,11 +78,14 @@ __all__ = [
     "ExpertVideoError",
     "Learner",
     "Progress",
+    "RayCluster",
     "SeededEpisodes",
     "ShortExpertVideoWarning",
     "StageTimer",
     "TrainingCheckpoint",
     "alignment_target",
+    "check_address_answers",
+    "check_backend",
     "check_reward_source",
     "evaluate_policy",
     "forced_per_update",
@@ -86,6 +99,7 @@ __all__ = [
     "make_critic",
     "make_exploration_policy",
     "make_pour_env",
+    "make_worker_env",
     "read_video_frames",
     "record_expert_demo",
     "save_training_state",

@@ -1,4 +1,4 @@
-"""DDPG's learning side, TorchRL throughout: loss, optimisers, collector, the update, checkpoints.
+"""DDPG's learning side, TorchRL throughout: loss, optimisers, the update, checkpoints.
 
 The recipe's loop is::
 
@@ -24,9 +24,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer, TensorSpec
-from torchrl.envs import EnvBase
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from atnet_rl.agents.training_state import load_training_state, save_training_state
@@ -39,23 +37,6 @@ EVALUATION_KEYS = ("mean_return", "mean_beads_in_target", "success_rate", "mean_
 def forced_per_update(frames_per_batch: int, updates_per_batch: int) -> int:
     """New transitions to force into each update so each is forced once over a batch's updates."""
     return max(math.ceil(frames_per_batch / max(updates_per_batch, 1)), 1)
-
-
-def make_collector(
-    env: EnvBase,
-    policy: TensorDictModule,
-    frames_per_batch: int,
-    total_frames: int,
-    init_random_frames: int,
-) -> Collector:
-    """TorchRL's single-process collector; the env's own seeding fixes its episodes."""
-    return Collector(
-        env,
-        policy,
-        frames_per_batch=frames_per_batch,
-        total_frames=total_frames,
-        init_random_frames=init_random_frames or None,
-    )
 
 
 @dataclass

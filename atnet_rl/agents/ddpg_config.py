@@ -24,7 +24,7 @@ __all__ = [
     "BufferConfig", "CollectorConfig", "DDPGConfig", "DemoCounts", "DemosConfig",
     "EmbeddingCheckpoints", "EmbeddingConfig", "EnvConfig", "EvalConfig", "ExpertConfig",
     "ExplorationConfig", "LoggerConfig", "LossConfig", "NetworkConfig", "OptimConfig",
-    "RewardConfig", "RunConfig", "StateConfig",
+    "RayConfig", "RewardConfig", "RunConfig", "StateConfig",
 ]  # fmt: skip
 
 
@@ -144,11 +144,20 @@ class ExplorationConfig:
 
 
 @dataclass
+class RayConfig:
+    address: str | None = MISSING
+    num_cpus: int | None = MISSING
+
+
+@dataclass
 class CollectorConfig:
+    backend: str = MISSING
     total_frames: int = MISSING
     frames_per_batch: int = MISSING
     init_random_frames: int = MISSING
     num_workers: int = MISSING
+    num_collectors: int = MISSING
+    ray: RayConfig = field(default_factory=RayConfig)
 
 
 @dataclass

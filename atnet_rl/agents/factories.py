@@ -6,6 +6,8 @@ TorchRL's sota-implementations: the recipe's ``main`` composes them and holds th
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -15,9 +17,10 @@ from torchrl.data.postprocs import MultiStep
 from torchrl.envs import TransformedEnv
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
+from atnet_rl.agents.collectors import RayCluster
 from atnet_rl.agents.ddpg import Learner, forced_per_update
 from atnet_rl.agents.expert_video import ExpertVideo
-from atnet_rl.agents.imitation_env import make_pour_env
+from atnet_rl.agents.imitation_env import WORKER_SEED_STRIDE, make_pour_env, make_worker_env
 from atnet_rl.agents.reward_sources import alignment_target
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.replay import make_replay_buffer
@@ -26,9 +29,17 @@ from atnet_rl.transforms import ATNetEmbedding
 
 def make_envs(
     cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0
-) -> tuple[EmbeddingNet, TransformedEnv, TransformedEnv]:
-    """The embedding net, the train env (``collector.num_workers`` workers, episodes from
-    ``first_episode`` on) and the eval env (pixels kept for the video); one net serves both."""
+) -> tuple[EmbeddingNet, TransformedEnv | list[Callable[[], TransformedEnv]], TransformedEnv]:
+    """The embedding net, the train env and the eval env (pixels kept for the video).
+
+    The train env (``collector.backend=single``) holds ``collector.num_workers`` workers and
+    shares the net with the eval env. For ``multi_sync`` and ``ray`` it is one picklable
+    factory per collector instead (:func:`~atnet_rl.agents.make_worker_env`, the net's weights
+    inside), each building ``num_workers`` workers in its own process. Episodes start from
+    ``first_episode`` (all workers together); env ``g`` of all of them (collector ``i``, worker
+    ``j``: ``g = i * num_workers + j``) is seeded ``seed + g * WORKER_SEED_STRIDE``, as worker
+    ``g`` of one ParallelEnv would be.
+    """
     net = load_embedding_net(embedding_checkpoint).eval()
     target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net))
     common = dict(
@@ -40,11 +51,29 @@ def make_envs(
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize,
     )
-    workers = cfg.collector.num_workers
-    train_env = make_pour_env(ATNetEmbedding(net), target, seed=cfg.seed, num_workers=workers,
-                              first_episode=first_episode // workers, **common)
+    workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
+    if cfg.collector.backend == "single":
+        train_env = make_pour_env(ATNetEmbedding(net), target, seed=cfg.seed,
+                                  num_workers=workers, first_episode=first_episode // workers,
+                                  **common)
+    else:
+        train_env = [
+            functools.partial(
+                make_worker_env, net.checkpoint(), target,
+                seed=cfg.seed + i * workers * WORKER_SEED_STRIDE,
+                first_episode=first_episode // (workers * collectors),
+                num_threads=cfg.num_threads, num_workers=workers, **common)
+            for i in range(collectors)
+        ]
     eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target, **common)
     return net, train_env, eval_env
+
+
+def make_cluster(cfg: DictConfig) -> RayCluster:
+    """Where the ``ray`` backend's collectors run (``collector.ray``); each actor reserves a CPU
+    per env worker."""
+    return RayCluster(cfg.collector.ray.address, cfg.collector.ray.num_cpus,
+                      cpus_per_collector=cfg.collector.num_workers)
 
 
 def make_agent(
@@ -78,7 +107,8 @@ def make_buffer(cfg: DictConfig) -> tuple[TensorDictReplayBuffer, int]:
     updates = max(round(cfg.optim.utd_ratio * frames), 1)
     buffer = make_replay_buffer(
         capacity=cfg.buffer.capacity, batch_size=cfg.buffer.batch_size, alpha=cfg.buffer.alpha,
-        beta=cfg.buffer.beta, eps=cfg.buffer.eps, num_envs=cfg.collector.num_workers,
+        beta=cfg.buffer.beta, eps=cfg.buffer.eps,
+        num_envs=cfg.collector.num_workers * cfg.collector.num_collectors,
         forced_per_batch=forced_per_update(frames, updates))
     return buffer, updates
 

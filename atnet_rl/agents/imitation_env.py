@@ -48,7 +48,7 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import default_info_dict_reader
 
 from atnet_rl.agents.reward_sources import AlignmentTarget
-from atnet_rl.nets import check_image_size
+from atnet_rl.nets import check_image_size, load_embedding_net
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
 
 EMBEDDING_KEY = "atnet_embedding"
@@ -251,3 +251,41 @@ def make_pour_env(
         RewardSum(),
     )
     return TransformedEnv(base, transforms)
+
+
+def make_worker_env(
+    embedding: dict[str, Any],
+    target: AlignmentTarget,
+    *,
+    seed: int | None,
+    first_episode: int = 0,
+    num_threads: int = 0,
+    **env_kwargs: Any,
+) -> TransformedEnv:
+    """The env of one collector process (``collector.backend=multi_sync`` or ``ray``), built in
+    that process, with its own copy of the embedding network.
+
+    Module level, with the checkpoint's contents rather than its path, so that
+    ``functools.partial(make_worker_env, ...)`` pickles into a subprocess or a Ray actor on a
+    machine that has no copy of the checkpoint file.
+
+    The process's torch generator is seeded here from ``seed`` and ``first_episode``: the
+    collector in this process draws the exploration noise and the random first actions from it,
+    and a forked or spawned process would otherwise start from its parent's state or from
+    torch's fixed default, the same in every collector.
+
+    Args:
+        embedding: an embedding checkpoint dict (:meth:`atnet_rl.nets.EmbeddingNet.checkpoint`).
+        target: what the reward compares (:func:`atnet_rl.agents.alignment_target`).
+        seed: this worker's episode-0 seed (:class:`SeededEpisodes`); ``None``: unseeded.
+        first_episode: this worker's first episode index (resume).
+        num_threads: torch intra-op threads of this process; 0: torch's default.
+        **env_kwargs: the other keyword arguments of :func:`make_pour_env` (one env worker).
+    """
+    if num_threads > 0:
+        torch.set_num_threads(num_threads)
+    if seed is not None:
+        torch.manual_seed(seed + first_episode)
+    net = load_embedding_net(embedding).eval()
+    return make_pour_env(ATNetEmbedding(net), target, seed=seed, first_episode=first_episode,
+                         **env_kwargs)

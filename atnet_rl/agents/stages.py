@@ -14,6 +14,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from atnet_rl.agents.collectors import RayCluster, check_backend
 from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.config import ConfigError
@@ -73,10 +74,15 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             "env.layout=expert starts every episode in the scene of the recorded expert; with "
             "your own expert.video the scene is unknown: set env.layout=random"
         )
-    if cfg.collector.frames_per_batch % cfg.collector.num_workers:
+    c = cfg.collector
+    check_backend(c.backend, RayCluster(c.ray.address, c.ray.num_cpus, c.num_workers),
+                  c.num_collectors)
+    if c.frames_per_batch % (c.num_workers * c.num_collectors):
         raise ConfigError(
-            f"collector.frames_per_batch={cfg.collector.frames_per_batch} must be a multiple of "
-            f"collector.num_workers={cfg.collector.num_workers}"
+            f"collector.frames_per_batch={c.frames_per_batch} must be a multiple of "
+            f"collector.num_workers={c.num_workers}"
+            + (f" times collector.num_collectors={c.num_collectors}"
+               if c.num_collectors > 1 else "")
         )
     for name in architectures:
         path = cfg.embedding.checkpoints[name]

@@ -104,10 +104,20 @@ exploration:
   theta: 0.15               # OU mean reversion
 
 collector:
+  backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,
+                            # num_collectors processes each with its own env and embedding network; ray: its
+                            # RayCollector, the same on a Ray cluster (pip install -e ".[distributed]")
   total_frames: 20000       # env frames to collect (250 episodes of 80 steps)
-  frames_per_batch: 80      # frames per collector batch (per iteration of the training loop)
+  frames_per_batch: 80      # frames per collector batch (per iteration of the training loop), all collectors
+                            # together; a multiple of num_workers * num_collectors
   init_random_frames: 1000  # uniformly random actions first
-  num_workers: 1            # >1: ParallelEnv workers (the embedding runs once, outside them)
+  num_workers: 1            # >1: ParallelEnv workers per collector (single: the embedding runs once, outside them)
+  num_collectors: 1         # multi_sync / ray: collector processes (Ray actors); single: must be 1
+  ray:                      # backend=ray only
+    address: null           # host:port of a running cluster's head (`ray start --head` prints it); null: start
+                            # a local cluster in this process, stopped when collection ends
+    num_cpus: null          # CPUs of that local cluster (null: all of this machine's); each collector actor
+                            # reserves num_workers of them
 
 optim:
   lr_actor: 3.0e-4          # Adam learning rate of the actor
