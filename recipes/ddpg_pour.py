@@ -112,7 +112,9 @@ def train_ddpg(
     every, save_every = cfg.eval.every_frames, cfg.run.checkpoint_every_frames
     bar = tqdm.tqdm(total=total_frames, initial=progress.frames, desc="ddpg frames", unit="frame")
     start = time.perf_counter()
-    for data in collector or ():
+    # Not `collector or ()`: truth-testing calls len(collector), which TorchRL 0.14.1's
+    # RayCollector cannot answer (it never sets requested_frames_per_batch).
+    for data in collector if collector is not None else ():
         timer.add("collect", time.perf_counter() - start)
         policy[-1].step(data.numel())
         bar.update(data.numel())

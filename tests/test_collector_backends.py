@@ -1,0 +1,148 @@
+"""``collector.backend``: the recipe on TorchRL's MultiSyncCollector and on its RayCollector (a
+local Ray cluster that the test starts and stops), the learner's weights in the collector
+workers, a resumed ``multi_sync`` run, and the backend's input checks before any work.
+
+Every run collects two 24-frame batches with two collector processes (one 12-step episode each
+per batch), so ``check_outputs`` of the recipe's own tests holds for every backend.
+"""
+
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from test_ddpg_recipe import CONFIG, ROOT, STEPS, check_outputs, eval_numbers, run_recipe, tiny
+
+from atnet_rl.agents import load_training_state, make_collector
+from atnet_rl.agents.ddpg_config import DDPGConfig
+from atnet_rl.agents.factories import make_agent, make_cluster, make_envs
+from atnet_rl.agents.stages import check_inputs, ensure_embedding, ensure_expert
+from atnet_rl.config import ConfigError, load_config
+
+BATCH = 2 * STEPS
+TWO_COLLECTORS = ("collector.num_collectors=2", f"collector.frames_per_batch={BATCH}",
+                  "reward.source=joints")
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory) -> Path:
+    """Demos, expert and embedding of the tiny setup, made by a first short run."""
+    root = tmp_path_factory.mktemp("shared")
+    run_recipe(*tiny(root, root / "runs", "collector.total_frames=12", "eval.every_frames=0"))
+    return root
+
+
+def collector_of(shared: Path, backend: str, *extra: str):
+    """The recipe's collector for ``backend`` in this process, with the policy it runs."""
+    cfg = load_config(CONFIG, tiny(shared, shared / "runs", f"collector.backend={backend}",
+                                   *TWO_COLLECTORS, *extra), schema=DDPGConfig)
+    expert = ensure_expert(cfg, shared / "demos", None)
+    checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
+    _, train_env, eval_env = make_envs(cfg, checkpoint, expert)
+    actor, policy, _ = make_agent(cfg, eval_env)
+    eval_env.close()
+    collector = make_collector(train_env, policy, BATCH, 4 * BATCH, 0, backend=backend,
+                               cluster=make_cluster(cfg))
+    return collector, actor, policy
+
+
+def check_workers_follow_the_learner(collector, actor, policy) -> None:
+    """After a batch, the learner changes its actor and the noise's annealing; after
+    ``update_policy_weights_()`` every worker's policy holds exactly the learner's weights."""
+    next(iter(collector))
+    with torch.no_grad():
+        for param in actor.parameters():
+            param.add_(torch.randn_like(param))
+    policy[-1].step(1000)
+    collector.update_policy_weights_()
+    learner = policy.state_dict()
+    workers = collector.map_fn("policy.state_dict")
+    assert len(workers) == 2
+    for worker in workers:
+        assert worker.keys() == learner.keys()
+        for key, value in learner.items():
+            assert torch.equal(worker[key], value), key
+
+
+def test_multi_sync_workers_hold_the_learners_weights(shared):
+    collector, actor, policy = collector_of(shared, "multi_sync")
+    try:
+        check_workers_follow_the_learner(collector, actor, policy)
+    finally:
+        collector.shutdown()
+
+
+def test_multi_sync_writes_every_output_and_resumes(shared, tmp_path):
+    multi = ("collector.backend=multi_sync", *TWO_COLLECTORS, "run.name=ms")
+    run_recipe(*tiny(shared, tmp_path, *multi, f"collector.total_frames={BATCH}"))
+    half = load_training_state(tmp_path / "ms" / "checkpoint.pt")
+    assert half["progress"]["frames"] == BATCH and half["learner"]["updates"] == BATCH // 2
+    out = run_recipe(*tiny(shared, tmp_path, *multi))
+    assert f"resuming from {tmp_path / 'ms' / 'checkpoint.pt'} at {BATCH} frames" in out.stdout
+    check_outputs(tmp_path / "ms", out.stdout)
+    whole = load_training_state(tmp_path / "ms" / "checkpoint.pt")
+    assert whole["progress"]["episodes"][:2] == half["progress"]["episodes"]
+    assert len(whole["progress"]["episodes"]) == 4
+
+
+def test_ray_backend_on_a_local_cluster(shared, tmp_path):
+    """One Ray start for the whole file: the backend's own local cluster (``address=null``)
+    serves the weight check in this process, then the recipe joins it by its address."""
+    import ray
+
+    collector, actor, policy = collector_of(shared, "ray", "collector.ray.num_cpus=4")
+    try:
+        check_workers_follow_the_learner(collector, actor, policy)
+        address = ray.get_runtime_context().gcs_address
+        out = run_recipe(*tiny(shared, tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
+                               f"collector.ray.address={address}", "run.name=ray"))
+    finally:
+        collector.shutdown()  # the collector started the cluster: this stops it
+    assert not ray.is_initialized()
+    check_outputs(tmp_path / "ray", out.stdout)
+    # the same worker factories and seeds as multi_sync, synchronous: the same run
+    run_recipe(*tiny(shared, tmp_path, "collector.backend=multi_sync", *TWO_COLLECTORS,
+                     "run.name=ms"))
+    assert eval_numbers(tmp_path / "ray") == eval_numbers(tmp_path / "ms")
+
+
+# -- input checks: a clear error before any demo or network -----------------------------------
+
+
+def checked(tmp_path: Path, *extra: str):
+    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, *extra), schema=DDPGConfig)
+    return check_inputs(cfg, ["atnet"])
+
+
+def test_ray_backend_without_ray_names_the_extra(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # what `import ray` meets without Ray
+    with pytest.raises(ConfigError, match=r'needs Ray.*pip install -e "\.\[distributed\]"'):
+        checked(tmp_path, "collector.backend=ray", *TWO_COLLECTORS)
+    assert not (tmp_path / "demos").exists()
+
+
+def test_ray_address_that_does_not_answer_is_named(tmp_path):
+    with socket.socket() as probe:  # a port where nothing listens once the probe is closed
+        probe.bind(("127.0.0.1", 0))
+        address = f"127.0.0.1:{probe.getsockname()[1]}"
+    with pytest.raises(ConfigError, match=f"collector.ray.address={address}: no Ray cluster"):
+        checked(tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
+                f"collector.ray.address={address}")
+    with pytest.raises(ConfigError, match="is not host:port"):
+        checked(tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
+                "collector.ray.address=headnode")
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (("collector.backend=threads",), r"one of \['single', 'multi_sync', 'ray'\]"),
+    (("collector.num_collectors=2",), "needs collector.backend=multi_sync or ray"),
+    (("collector.backend=multi_sync", "collector.num_collectors=2",
+      "collector.frames_per_batch=18", "collector.num_workers=2"),
+     "multiple of collector.num_workers=2 times collector.num_collectors=2"),
+    (("collector.backend=ray", *TWO_COLLECTORS, "collector.ray.num_cpus=1"),
+     "do not fit collector.ray.num_cpus=1"),
+])
+def test_backend_inputs_are_checked(tmp_path, extra, message):
+    with pytest.raises(ConfigError, match=message):
+        checked(tmp_path, *extra)
