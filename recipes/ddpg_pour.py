@@ -128,8 +128,9 @@ def train_ddpg(
             with timer.stage("learning"):
                 metrics.update(learner.update(buffer, updates_per_batch))
         # The next batch is collected with the weights just learned (the single backend runs
-        # this very policy; the others get a copy of its weights now).
-        collector.update_policy_weights_()
+        # this very policy; the others get a copy of its weights now, a cost of collection).
+        with timer.stage("collect"):
+            collector.update_policy_weights_()
         if every and progress.frames % every < frames_per_batch:
             with timer.stage("eval"):
                 result = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()

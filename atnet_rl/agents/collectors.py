@@ -104,8 +104,8 @@ def check_address_answers(address: str, timeout: float = ADDRESS_TIMEOUT_S) -> N
     """Raises :class:`~atnet_rl.config.ConfigError` unless something accepts a TCP connection at
     ``address`` (``host:port``) within ``timeout`` seconds.
 
-    Why not ``ray.init(address)``: it retries for about a minute before it gives up on an
-    address where nothing listens.
+    Why not ``ray.init(address)``: where nothing listens it goes on retrying (measured with
+    Ray 2.61: still retrying after 200 s).
     """
     host, _, port = address.rpartition(":")
     if not host or not port.isdigit():

@@ -6,7 +6,7 @@
   evaluation during training, against frames.
 - ``reward_curve.png``: the paper's Fig. 5 (accumulated reward per training episode).
 - ``throughput.json``: env frames per second (collection alone, and with learning) and the wall
-  time of collection, learning and evaluation.
+  time of the collectors' start, collection, learning and evaluation.
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)
 
 
 def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
-    """Frames per second and where the DDPG time went (seconds, over all resumes)."""
+    """Frames per second and where the DDPG time went (seconds, over all resumes); collection
+    includes pushing the policy weights to the collectors, and ``collector_start_s`` is the
+    time to build the collectors (processes, a Ray cluster, the workers' envs)."""
     s = timer.seconds
     collect, learning = s.get("collect", 0.0), s.get("learning", 0.0)
     return {
@@ -36,6 +38,7 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
         "collect_s": collect,
         "learning_s": learning,
         "eval_s": s.get("eval", 0.0),
+        "collector_start_s": s.get("collector_start", 0.0),
         "env_frames_per_second": frames / collect if collect else 0.0,
         "frames_per_second_with_learning": frames / (collect + learning) if collect else 0.0,
     }
@@ -127,7 +130,8 @@ def print_report(result: dict[str, Any]) -> None:
               f"{s['success_rate']:.2f}, beads in target {s['mean_beads_in_target']:.2f}, "
               f"mean return {s['mean_return']:.3f}, joint distance {s['mean_joint_distance']}")
         print(f"  throughput: {t['env_frames_per_second']:.1f} env frames/s "
-              f"({t['frames_per_second_with_learning']:.1f} with learning); collection "
+              f"({t['frames_per_second_with_learning']:.1f} with learning); collector start "
+              f"{format_seconds(t['collector_start_s'])}, collection "
               f"{format_seconds(t['collect_s'])}, learning {format_seconds(t['learning_s'])}, "
               f"evaluation {format_seconds(t['eval_s'])}")
         for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint"):
