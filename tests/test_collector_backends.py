@@ -14,7 +14,7 @@ import pytest
 import torch
 from test_ddpg_recipe import CONFIG, ROOT, STEPS, check_outputs, eval_numbers, run_recipe, tiny
 
-from atnet_rl.agents import load_training_state, make_collector
+from atnet_rl.agents import RayCluster, load_training_state, make_collector
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import make_agent, make_cluster, make_envs
 from atnet_rl.agents.stages import check_inputs, ensure_embedding, ensure_expert
@@ -105,6 +105,13 @@ def test_ray_backend_on_a_local_cluster(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "collector.backend=multi_sync", *TWO_COLLECTORS,
                      "run.name=ms"))
     assert eval_numbers(tmp_path / "ray") == eval_numbers(tmp_path / "ms")
+
+
+def test_null_address_starts_a_local_cluster_rather_than_joining_one():
+    # address=None would make ray.init join RAY_ADDRESS's cluster or one `ray start` runs here
+    assert RayCluster(None, 2).init_config() == {"address": "local", "num_cpus": 2,
+                                                 "include_dashboard": False}
+    assert RayCluster("10.0.0.1:6379", 2).init_config() == {"address": "10.0.0.1:6379"}
 
 
 # -- input checks: a clear error before any demo or network -----------------------------------

@@ -48,7 +48,7 @@ class RayCluster:
 
     Args:
         address: ``host:port`` of a running cluster's head (what ``ray start --head`` prints);
-            ``None``: start a local cluster in this process (stopped when the collector ends).
+            ``None``: start a local cluster from this process (stopped when the collector ends).
         num_cpus: the local cluster's CPUs (``None``: all of this machine's); unused with an
             address.
         cpus_per_collector: CPUs Ray reserves for each collector actor.
@@ -59,10 +59,14 @@ class RayCluster:
     cpus_per_collector: float = 1.0
 
     def init_config(self) -> dict[str, Any]:
-        """The keyword arguments of ``ray.init`` (RayCollector's ``ray_init_config``)."""
+        """The keyword arguments of ``ray.init`` (RayCollector's ``ray_init_config``).
+
+        A local cluster is asked for as ``address="local"``: with ``None`` Ray would join the
+        cluster named by ``RAY_ADDRESS`` or the last one ``ray start`` ran on this machine.
+        """
         if self.address is not None:
             return {"address": self.address}
-        return {"num_cpus": self.num_cpus, "include_dashboard": False}
+        return {"address": "local", "num_cpus": self.num_cpus, "include_dashboard": False}
 
 
 def check_backend(backend: str, cluster: RayCluster, num_collectors: int) -> None:

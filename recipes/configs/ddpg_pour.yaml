@@ -115,7 +115,7 @@ collector:
   num_collectors: 1         # multi_sync / ray: collector processes (Ray actors); single: must be 1
   ray:                      # backend=ray only
     address: null           # host:port of a running cluster's head (`ray start --head` prints it); null: start
-                            # a local cluster in this process, stopped when collection ends
+                            # a local cluster from this process, stopped when collection ends
     num_cpus: null          # CPUs of that local cluster (null: all of this machine's); each collector actor
                             # reserves num_workers of them
 
