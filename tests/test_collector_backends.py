@@ -12,11 +12,18 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 from test_ddpg_recipe import CONFIG, ROOT, STEPS, check_outputs, eval_numbers, run_recipe, tiny
 
-from atnet_rl.agents import RayCluster, load_training_state, make_collector
+from atnet_rl.agents import (
+    NOT_FOR_BUFFER,
+    RayCluster,
+    load_training_state,
+    make_collector,
+    strip_for_buffer,
+)
 from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.factories import make_agent, make_cluster, make_envs
+from atnet_rl.agents.factories import make_agent, make_buffer, make_cluster, make_envs
 from atnet_rl.agents.stages import check_inputs, ensure_embedding, ensure_expert
 from atnet_rl.config import ConfigError, load_config
 
@@ -34,41 +41,43 @@ def shared(tmp_path_factory) -> Path:
 
 
 def collector_of(shared: Path, backend: str, *extra: str):
-    """The recipe's collector for ``backend`` in this process, with the policy it runs."""
+    """The recipe's collector for ``backend`` in this process, with its policy, learner and
+    buffer."""
     cfg = load_config(CONFIG, tiny(shared, shared / "runs", f"collector.backend={backend}",
                                    *TWO_COLLECTORS, *extra), schema=DDPGConfig)
     expert = ensure_expert(cfg, shared / "demos", None)
     checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
     _, train_env, eval_env = make_envs(cfg, checkpoint, expert)
-    actor, policy, _ = make_agent(cfg, eval_env)
+    actor, policy, learner = make_agent(cfg, eval_env)
     eval_env.close()
     collector = make_collector(train_env, policy, BATCH, 4 * BATCH, 0, backend=backend,
                                cluster=make_cluster(cfg))
-    return collector, actor, policy
+    return collector, actor, policy, learner, make_buffer(cfg)[0]
 
 
-def check_workers_follow_the_learner(collector, actor, policy) -> None:
-    """After a batch, the learner changes its actor and the noise's annealing; after
-    ``update_policy_weights_()`` every worker's policy holds exactly the learner's weights."""
-    next(iter(collector))
-    with torch.no_grad():
-        for param in actor.parameters():
-            param.add_(torch.randn_like(param))
+def check_workers_follow_the_learner(collector, actor, policy, learner, buffer) -> None:
+    """After a batch and two DDPG updates on it (and the noise's annealing), every worker's
+    policy holds exactly the learner's weights once ``update_policy_weights_()`` has run."""
+    buffer.extend(strip_for_buffer(next(iter(collector)), NOT_FOR_BUFFER))
+    before = TensorDict.from_module(actor).clone()
+    learner.update(buffer, 2)
     policy[-1].step(1000)
     collector.update_policy_weights_()
-    learner = policy.state_dict()
+    learned = learner.loss.actor_network_params
+    assert (TensorDict.from_module(actor) == learned).all()  # the actor the policy runs
+    assert not (before == learned).all()
     workers = collector.map_fn("policy.state_dict")
     assert len(workers) == 2
     for worker in workers:
-        assert worker.keys() == learner.keys()
-        for key, value in learner.items():
+        assert worker.keys() == policy.state_dict().keys()
+        for key, value in policy.state_dict().items():
             assert torch.equal(worker[key], value), key
 
 
 def test_multi_sync_workers_hold_the_learners_weights(shared):
-    collector, actor, policy = collector_of(shared, "multi_sync")
+    collector, *agent = collector_of(shared, "multi_sync")
     try:
-        check_workers_follow_the_learner(collector, actor, policy)
+        check_workers_follow_the_learner(collector, *agent)
     finally:
         collector.shutdown()
 
@@ -91,9 +100,9 @@ def test_ray_backend_on_a_local_cluster(shared, tmp_path):
     serves the weight check in this process, then the recipe joins it by its address."""
     import ray
 
-    collector, actor, policy = collector_of(shared, "ray", "collector.ray.num_cpus=4")
+    collector, *agent = collector_of(shared, "ray", "collector.ray.num_cpus=4")
     try:
-        check_workers_follow_the_learner(collector, actor, policy)
+        check_workers_follow_the_learner(collector, *agent)
         address = ray.get_runtime_context().gcs_address
         out = run_recipe(*tiny(shared, tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
                                f"collector.ray.address={address}", "run.name=ray"))
