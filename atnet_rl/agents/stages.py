@@ -14,8 +14,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from atnet_rl.agents.collectors import RayCluster, check_backend
+from atnet_rl.agents.collectors import check_backend
 from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
+from atnet_rl.agents.factories import make_cluster
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.config import ConfigError
 from atnet_rl.nets import EmbeddingNet, architecture_class, check_image_size, load_embedding_net
@@ -75,8 +76,7 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             "your own expert.video the scene is unknown: set env.layout=random"
         )
     c = cfg.collector
-    check_backend(c.backend, RayCluster(c.ray.address, c.ray.num_cpus, c.num_workers),
-                  c.num_collectors)
+    check_backend(c.backend, make_cluster(cfg), c.num_collectors)
     if c.frames_per_batch % (c.num_workers * c.num_collectors):
         raise ConfigError(
             f"collector.frames_per_batch={c.frames_per_batch} must be a multiple of "
