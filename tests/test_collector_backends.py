@@ -24,7 +24,7 @@ from atnet_rl.agents import (
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import make_agent, make_buffer, make_cluster, make_envs
-from atnet_rl.agents.stages import check_inputs, ensure_embedding, ensure_expert
+from atnet_rl.agents.stages import check_inputs, dataset_seeds, ensure_embedding, ensure_expert
 from atnet_rl.config import ConfigError, load_config
 
 BATCH = 2 * STEPS
@@ -45,7 +45,7 @@ def collector_of(shared: Path, backend: str, *extra: str):
     buffer."""
     cfg = load_config(CONFIG, tiny(shared, shared / "runs", f"collector.backend={backend}",
                                    *TWO_COLLECTORS, *extra), schema=DDPGConfig)
-    expert = ensure_expert(cfg, shared / "demos", None)
+    expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
     checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
     _, train_env, eval_env = make_envs(cfg, checkpoint, expert)
     actor, policy, learner = make_agent(cfg, eval_env)

@@ -181,8 +181,8 @@ def test_make_demos_takes_the_play_count():
         make_demos.parse(["play=1"])
 
 
-def test_ddpg_recipe_counts_build_a_preset_without_play_demos():
+def test_ddpg_recipe_counts_build_a_preset_with_its_play_demos():
     cfg = yaml.safe_load((ROOT / "recipes" / "configs" / "ddpg_pour.yaml").read_text())
     counts = cfg["demos"]["counts"]
-    assert counts["train_play"] == 0
-    assert DatasetPreset(**{k: int(v) for k, v in counts.items()}).train_play == 0
+    assert counts["train_play"] == 24
+    assert DatasetPreset(**{k: int(v) for k, v in counts.items()}).train_play == 24

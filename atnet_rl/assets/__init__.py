@@ -16,7 +16,6 @@ Examples:
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from atnet_rl.files import torch_save
@@ -52,8 +51,3 @@ def ship(source: str | Path, architecture: str, target: str | Path | None = None
         raise ValueError(f"{source} names no training cameras: train it on recorded demos")
     torch_save({key: checkpoint[key] for key in KEPT_KEYS if key in checkpoint}, target)
     return target
-
-
-if __name__ == "__main__":
-    # python -m atnet_rl.assets runs/train_embedding/<run>/best.pt atnet
-    print(ship(sys.argv[1], sys.argv[2]))

@@ -1,0 +1,12 @@
+"""``python -m atnet_rl.assets CHECKPOINT ARCHITECTURE``: ship a trainer checkpoint (a best.pt) as
+the package's checkpoint of that architecture (:func:`atnet_rl.assets.ship`)."""
+
+import argparse
+
+from atnet_rl.assets import SHIPPED, ship
+
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("checkpoint", help="a trainer checkpoint (runs/train_embedding/<run>/best.pt)")
+parser.add_argument("architecture", choices=sorted(SHIPPED), help="the architecture it ships as")
+args = parser.parse_args()
+print(ship(args.checkpoint, args.architecture))
