@@ -148,7 +148,7 @@ class EmbeddingTrainer:
         last = self.run_dir / LAST
         if cfg.run.resume and last.is_file():
             self.checkpoint = read_checkpoint(last)
-            check_resumable(self.checkpoint, self.net, last)
+            check_resumable(self.checkpoint, self.net, last, self.record)
         self.state = TrainState(trainable_parameters=self.net.num_trainable_parameters())
         self.model: torch.nn.Module = self.net
         self.optimizer: torch.optim.Optimizer | None = None

@@ -201,6 +201,21 @@ def test_resume_with_another_architecture_is_refused_before_training(dataset, tr
     assert not recorder.losses
 
 
+def test_resume_on_other_demos_is_refused_before_training(dataset, trained, tmp_path):
+    _, _, runs = trained
+    for split in ("train", "val"):  # the same videos, as if recorded again with other seeds
+        for demo in sorted((dataset / split).iterdir()):
+            views, labels = synthetic_demo(int(demo.name[-1]))
+            write_demo(tmp_path / split / demo.name, views, labels,
+                       {"cameras": CAMERAS, "camera_specs": camera_specs(CAMERAS),
+                        "seed": 1000 + int(demo.name[-1])})
+    recorder = Recorder()
+    cfg = tiny_config(tmp_path, runs, "train.max_iterations=20")
+    with pytest.raises(ValueError, match="trained on other demos than data.root holds now"):
+        train_embedding(cfg, callback=recorder)
+    assert not recorder.losses
+
+
 def test_early_stopping_counts_validations_without_an_improvement_over_min_delta():
     state = TrainState()
     errors = [0.50, 0.45, 0.44, 0.30, 0.29, 0.31]
