@@ -22,6 +22,7 @@ Examples:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -102,3 +103,12 @@ def torch_save(obj: Any, path: str | os.PathLike) -> Path:
     with atomic_open(path, "wb") as handle:
         torch.save(obj, handle)
     return Path(path)
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes, in hex: whether two runs used the same file, not its name."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -58,7 +58,8 @@ from atnet_rl.agents.stages import (
     ensure_embedding,
     ensure_expert,
 )
-from atnet_rl.config import load_config, save_config, to_dict
+from atnet_rl.config import ConfigError, load_config, save_config, to_dict
+from atnet_rl.files import file_digest
 from atnet_rl.logging import RunLogger
 from atnet_rl.memory import peak_memory_bytes
 
@@ -77,9 +78,15 @@ def train_ddpg(
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     checkpoint, progress, best = TrainingCheckpoint(run_dir), Progress(), BestActor()
-    first_episode = 0
+    first_episode, embedding_digest = 0, file_digest(embedding_checkpoint)
     if checkpoint.exists():  # the episode count fixes the next episodes' seeds
-        first_episode = len(checkpoint.peek()["progress"]["episodes"])
+        stored = checkpoint.peek()
+        if stored.get("embedding_digest", embedding_digest) != embedding_digest:
+            raise ConfigError(
+                f"{checkpoint.path} was trained with another embedding than {embedding_checkpoint}"
+                " (its states and rewards would not match): use another run.name"
+            )
+        first_episode = len(stored["progress"]["episodes"])
     net, train_env, eval_env = make_envs(cfg, embedding_checkpoint, expert, first_episode)
 
     actor, policy, learner = make_agent(cfg, eval_env)
@@ -145,7 +152,7 @@ def train_ddpg(
         progress.seconds = timer.state_dict()
         if progress.frames % save_every < frames_per_batch or progress.frames >= total_frames:
             checkpoint.save(buffer, progress.frames, learner=learner, exploration=policy[-1],
-                            progress=progress, best_actor=best)
+                            progress=progress, best_actor=best, embedding_digest=embedding_digest)
         start = time.perf_counter()
     bar.close()
     if collector is not None:

@@ -135,6 +135,17 @@ def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps == sorted(steps)
 
+    # the same run name with another embedding: refused, the run is left as it was
+    other = tmp_path / "other.pt"
+    ATNet(backbone="small", image_size=32).save(other)
+    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    refused = subprocess.run(
+        [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=c", joints,
+                                            f"embedding.checkpoints.atnet={other}")],
+        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert refused.returncode != 0 and "trained with another embedding" in refused.stderr
+    assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
+
 
 def test_compare_mode_runs_both_embeddings(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "compare=true", "run.name=cmp",
