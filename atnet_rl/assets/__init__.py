@@ -28,7 +28,7 @@ FOLDER = Path(__file__).parent
 # What a shipped file keeps of a trainer's checkpoint (atnet_rl.train); the rest (optimizer,
 # RNG states) only matters to resume training.
 KEPT_KEYS = ("architecture", "config", "state_dict", "cameras", "demo_seeds", "train_config",
-             "best_val_error", "best_step", "history")
+             "name", "step", "best_val_error", "best_step", "history")
 
 
 def shipped_checkpoint(architecture: str) -> Path | None:
