@@ -5,8 +5,16 @@ import argparse
 
 from atnet_rl.assets import SHIPPED, ship
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-parser.add_argument("checkpoint", help="a trainer checkpoint (runs/train_embedding/<run>/best.pt)")
-parser.add_argument("architecture", choices=sorted(SHIPPED), help="the architecture it ships as")
-args = parser.parse_args()
-print(ship(args.checkpoint, args.architecture))
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint",
+                        help="a trainer checkpoint (runs/train_embedding/<run>/best.pt)")
+    parser.add_argument("architecture", choices=sorted(SHIPPED),
+                        help="the architecture it ships as")
+    args = parser.parse_args(argv)
+    print(ship(args.checkpoint, args.architecture))
+
+
+if __name__ == "__main__":
+    main()
