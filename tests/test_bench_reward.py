@@ -253,3 +253,15 @@ def test_ceilings_alone_render_small_frames(tmp_path):
     written = json.loads((tmp_path / "reward_check.json").read_text())
     assert written["image_size"] == bench_reward.CEILING_IMAGE_SIZE
     assert list(written["scorers"]) == ["ceiling:state"]
+
+
+def test_a_timing_window_scores_each_episode_at_least_as_high(tmp_path):
+    results = bench_reward.main(["--ceilings", "state", "--windows", "0", "2", "--steps", "6",
+                                 "--episodes", "2", "--out", str(tmp_path)])
+    assert list(results) == ["ceiling:state", "ceiling:state (window 2)"]
+    plain, forgiving = (results[name]["groups"] for name in results)
+    for group in bench_reward.GROUPS:
+        # the distance to the nearest of expert frames t-2..t+2 is at most that to frame t
+        assert all(w >= p - 1e-9 for w, p in zip(forgiving[group]["returns"],
+                                                  plain[group]["returns"], strict=True))
+    assert forgiving["expert"]["return_mean"] > plain["expert"]["return_mean"]
