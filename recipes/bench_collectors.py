@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from atnet_rl.assets import shipped_checkpoint
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ddpg_pour.py"
 BATCH = 160  # two 80-step episodes: one per worker of the two-worker settings
@@ -47,12 +49,8 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--frames", type=int, default=4000, help="env frames per setting")
     parser.add_argument("--backends", nargs="+", default=["single", "multi_sync", "ray"],
                         help="the settings of these backends only")
-    parser.add_argument(
-        "--checkpoint", type=Path,
-        default=ROOT / "runs" / "train_embedding" / "ddpg_pour_atnet_64px_seed0" / "best.pt",
-        help="an AT-Net checkpoint at 64 px (the default run's)")
-    parser.add_argument("--demos", type=Path, default=ROOT / "runs" / "datasets" / "ddpg_pour",
-                        help="the default run's demo dataset (recorded there when missing)")
+    parser.add_argument("--checkpoint", type=Path, default=shipped_checkpoint("atnet"),
+                        help="an AT-Net checkpoint at 64 px (default: the shipped one)")
     parser.add_argument("--run-root", type=Path, default=None,
                         help="where the runs land (default: a temporary directory)")
     return parser.parse_args()
@@ -67,7 +65,6 @@ def run_setting(run_name: str, backend: str, extra: list[str], args: argparse.Na
         "eval.every_frames=0", "eval.final_episodes=1", "logger.use_wandb=false",
         f"run.checkpoint_every_frames={args.frames}", f"run.root={run_root}",
         f"run.name={run_name}", f"embedding.checkpoints.atnet={args.checkpoint}",
-        f"demos.root={args.demos}",
     ]
     env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
     start = time.perf_counter()

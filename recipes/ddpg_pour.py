@@ -195,9 +195,8 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
         torch.set_num_threads(cfg.num_threads)
     stages, started = StageTimer(), time.perf_counter()
     sources = {name: embedding_source(cfg, name) for name in architectures}
-    dataset, demo_seeds = None, set()
-    for source in sources.values():
-        demo_seeds |= checkpoint_seeds(source) if source is not None else set()
+    dataset = None
+    demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources.values() if s is not None))
     if None in sources.values():
         with stages.stage("demos"):
             dataset = ensure_demos(cfg)

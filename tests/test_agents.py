@@ -8,6 +8,7 @@ import pytest
 import torch
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
@@ -347,3 +348,15 @@ def test_learning_rates_follow_the_half_cosine_and_a_resumed_learner_continues_i
                       spec, lr_decay_to=0.2, total_updates=16)
     resumed.load_state_dict(learner.state_dict())
     assert resumed.lr_factor() == pytest.approx(0.2 + 0.8 * 0.5 * (1 + math.cos(math.pi * 12 / 16)))
+
+
+def test_total_updates_counts_the_batches_that_learn():
+    from atnet_rl.agents.factories import total_updates
+
+    cfg = OmegaConf.create({"optim": {"utd_ratio": 0.5}, "collector": {
+        "total_frames": 20000, "frames_per_batch": 80, "init_random_frames": 1000}})
+    # 250 batches; the 13th (1040 frames) is the first at or past 1000; 40 updates each
+    assert total_updates(cfg) == (250 - 12) * 40
+    cfg.collector.init_random_frames = 0
+    cfg.collector.total_frames = 20001  # the collector rounds up to 251 whole batches
+    assert total_updates(cfg) == 251 * 40

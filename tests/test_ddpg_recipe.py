@@ -24,7 +24,13 @@ from atnet_rl.agents import (
     load_training_state,
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.stages import EmbeddingMismatchError, check_inputs, embedding_source
+from atnet_rl.agents.factories import total_updates
+from atnet_rl.agents.stages import (
+    EmbeddingMismatchError,
+    check_inputs,
+    embedding_source,
+    ensure_expert,
+)
 from atnet_rl.assets import shipped_checkpoint
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import write_demo
@@ -106,6 +112,7 @@ def check_outputs(run: Path, stdout: str) -> None:
     assert len([r for r in rows if r["episode"]]) == 4
     cfg = OmegaConf.load(run / "config.yaml")
     assert cfg.reward.source == "joints" and cfg.network.hidden_sizes == [16, 16]
+    assert total_updates(cfg) == summary["updates"]  # the learning-rate schedule's length
     state = load_training_state(run / "checkpoint.pt")
     # 32 (embedding) + 6 + 6 (joints) + 1 + 2 * 4 (time); the critic also sees the 6 actions
     shapes = {tuple(v.shape) for k, v in state["learner"]["loss"].items() if k.endswith("weight")}
@@ -277,6 +284,25 @@ def test_embedding_trained_without_the_policy_camera(tmp_path):
                                                      "not on the env's policy camera"):
         checked(tmp_path, f"embedding.checkpoints.atnet={path}")
     checked(tmp_path, f"embedding.checkpoints.atnet={path}", "env.policy_camera=third_person_3")
+
+
+def test_an_expert_recorded_with_other_camera_specs_is_recorded_again(tmp_path):
+    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path), schema=DDPGConfig)
+    first = ensure_expert(cfg, set(), None)
+    meta_path = Path(first.source) / "meta.json"
+    stamp = os.stat(meta_path).st_mtime_ns
+    ensure_expert(cfg, set(), None)
+    assert os.stat(meta_path).st_mtime_ns == stamp  # an up-to-date expert is reused
+    meta = json.loads(meta_path.read_text())
+    camera = cfg.env.policy_camera
+    assert meta["camera_specs"][camera] == camera_specs([camera])[camera]
+    meta["camera_specs"][camera]["fov_deg"] = 50.0  # as the earlier framing recorded it
+    meta_path.write_text(json.dumps(meta))
+    ensure_expert(cfg, set(), None)
+    assert json.loads(meta_path.read_text())["camera_specs"][camera] == camera_specs([camera])[
+        camera]
+    with pytest.raises(ConfigError, match="expert.seed=10007 is the seed of a demo"):
+        ensure_expert(cfg, {10007}, None)
 
 
 def test_embedding_train_must_be_a_boolean(tmp_path):

@@ -97,16 +97,30 @@ def make_agent(
         target_update_eps=cfg.loss.target_update_eps, lr_actor=cfg.optim.lr_actor,
         lr_critic=cfg.optim.lr_critic, weight_decay=cfg.optim.weight_decay,
         max_grad_norm=cfg.optim.max_grad_norm, lr_decay_to=cfg.optim.lr_decay_to,
-        total_updates=round(cfg.optim.utd_ratio * max(
-            cfg.collector.total_frames - cfg.collector.init_random_frames, 1)))
+        total_updates=total_updates(cfg))
     return actor, policy, learner
+
+
+def updates_per_batch(cfg: DictConfig) -> int:
+    """Gradient updates after each collector batch (``optim.utd_ratio`` per frame, at least 1)."""
+    return max(round(cfg.optim.utd_ratio * cfg.collector.frames_per_batch), 1)
+
+
+def total_updates(cfg: DictConfig) -> int:
+    """The updates of the whole run, as the recipe's loop makes them: one batch's worth after
+    every batch that ends at or past ``collector.init_random_frames`` (the collector rounds
+    ``total_frames`` up to whole batches)."""
+    c = cfg.collector
+    batches = -(-c.total_frames // c.frames_per_batch)
+    learning = sum(1 for k in range(1, batches + 1)
+                   if k * c.frames_per_batch >= c.init_random_frames)
+    return updates_per_batch(cfg) * learning
 
 
 def make_buffer(cfg: DictConfig) -> tuple[TensorDictReplayBuffer, int]:
     """The prioritised combined replay buffer and the number of updates per collector batch;
     each new transition is forced into exactly one of those updates."""
-    frames = cfg.collector.frames_per_batch
-    updates = max(round(cfg.optim.utd_ratio * frames), 1)
+    frames, updates = cfg.collector.frames_per_batch, updates_per_batch(cfg)
     buffer = make_replay_buffer(
         capacity=cfg.buffer.capacity, batch_size=cfg.buffer.batch_size, alpha=cfg.buffer.alpha,
         beta=cfg.buffer.beta, eps=cfg.buffer.eps,
