@@ -180,11 +180,12 @@ def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
             f"camera {camera!r} (env.policy_camera): pick one of those or train an embedding "
             "for it (embedding.train=true)"
         )
-    if trained[camera] != camera_specs([camera])[camera]:
+    current = camera_specs([camera])[camera]
+    if trained[camera] != current:
         raise EmbeddingMismatchError(
             f"{source} was trained on {camera!r} placed at {trained[camera]}, the env has it at "
-            f"{camera_specs([camera])[camera]} (another camera framing): train an embedding for "
-            "these cameras (embedding.train=true)"
+            f"{current} (another camera framing): train an embedding for these cameras "
+            "(embedding.train=true)"
         )
 
 
