@@ -169,9 +169,11 @@ def _rollout(
     image_size: int,
     num_beads: int,
     max_episode_steps: int,
+    layout_seed: int | None = None,
 ) -> tuple[Rollout, Callable]:
-    """Reset a fresh env with ``seed`` and run ``make_policy(env)`` for ``max_episode_steps``
-    steps, rendering every camera at every frame (the last one is the env's policy camera)."""
+    """Reset a fresh env with ``seed`` (in the scene of ``layout_seed`` if given) and run
+    ``make_policy(env)`` for ``max_episode_steps`` steps, rendering every camera at every frame
+    (the last one is the env's policy camera)."""
     env = PourEnv(
         image_size=image_size,
         policy_camera=cameras[-1],
@@ -181,7 +183,8 @@ def _rollout(
     )
     try:
         policy = make_policy(env)
-        obs, info = env.reset(seed=seed)
+        options = None if layout_seed is None else {"layout_seed": int(layout_seed)}
+        obs, info = env.reset(seed=seed, options=options)
         frames: list[list[np.ndarray]] = [[] for _ in cameras]
         labels: list[dict[str, int]] = []
         joints: list[np.ndarray] = []
@@ -477,6 +480,59 @@ def record_play_demo(
         fps=float(fps if fps is not None else rollout.fps),
     )
     return rollout.meta
+
+
+# -- replayed episodes ---------------------------------------------------------------------------
+
+REPLAY_KIND = "agent"
+
+
+def replay_rollout(
+    seed: int,
+    actions: np.ndarray,
+    cameras: Sequence[str],
+    layout_seed: int | None = None,
+    image_size: int = 64,
+    num_beads: int = 30,
+) -> Rollout:
+    """Replay recorded actions (an RL agent's episode) from ``reset(seed)``, seen by ``cameras``.
+
+    The pour world is deterministic: the same reset seed, layout seed and actions give the same
+    trajectory whatever the cameras render, so an episode collected through the agent's one policy
+    camera can be seen again from the views of a multi-view demo. ``Rollout.meta`` marks it as a
+    play demo of kind ``REPLAY_KIND`` (``"agent"``), readable like any other train demo.
+
+    Args:
+        seed: the episode's reset seed.
+        actions: float [T, 6] in [-1, 1], one per step; the rollout has T steps (T + 1 frames).
+        cameras: distinct camera names, each one the pour env has.
+        layout_seed: the scene (``PourEnv.reset``'s ``layout_seed`` option); None: the seed's own.
+        image_size: side of the square frames.
+        num_beads: beads in the source cup.
+    """
+    actions = np.asarray(actions, dtype=np.float32)
+    if actions.ndim != 2 or actions.shape[0] == 0 or actions.shape[1] != len(HOME_JOINTS):
+        raise ValueError(f"actions must be [T >= 1, {len(HOME_JOINTS)}], got {actions.shape}")
+    cameras = _check_cameras(cameras, "replayed episode")
+    if len(set(cameras)) != len(cameras):
+        raise ValueError(f"replayed episode: cameras must be distinct, got {cameras}")
+    steps = iter(actions)
+    rollout, _ = _rollout(
+        seed, cameras, lambda env: lambda obs: next(steps), image_size, num_beads, len(actions),
+        layout_seed=layout_seed,
+    )
+    rollout.meta = {
+        "seed": int(seed),
+        "layout_seed": None if layout_seed is None else int(layout_seed),
+        "cameras": list(cameras),
+        "camera_specs": camera_specs(cameras),
+        "failure": None,
+        "play": True,
+        "play_kind": REPLAY_KIND,
+        "beads_spilled": float(rollout.info["task_state"][6]),
+        **_outcome(rollout, num_beads),
+    }
+    return rollout
 
 
 # -- datasets ------------------------------------------------------------------------------------

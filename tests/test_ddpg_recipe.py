@@ -23,6 +23,7 @@ from atnet_rl.agents import (
     load_expert_video,
     load_training_state,
 )
+from atnet_rl.agents.agent_demos import JOINT_TOLERANCE, record_agent_demos, run_episodes
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import total_updates
 from atnet_rl.agents.stages import (
@@ -33,12 +34,13 @@ from atnet_rl.agents.stages import (
 )
 from atnet_rl.assets import shipped_checkpoint
 from atnet_rl.config import ConfigError, load_config
-from atnet_rl.data import write_demo
+from atnet_rl.data import MultiViewVideos, write_demo
 from atnet_rl.files import torch_save
 from atnet_rl.nets import TCN, ATNet, ImageSizeError, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.replay import make_replay_buffer
-from envs.recording import camera_specs
+from envs.cameras import SEEN_CAMERAS
+from envs.recording import camera_specs, replay_rollout
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ddpg_pour.py"
@@ -330,3 +332,38 @@ def test_joint_trajectory_distance_holds_the_last_expert_state():
     expert = np.array([[0.0, 0.0], [0.0, 0.0]])
     # t=0: 0, t=1: 1, t=2 compares with expert[1]: 5
     assert joint_trajectory_distance(agent, expert) == pytest.approx(2.0)
+
+
+def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
+    run_recipe(*tiny(shared, tmp_path, "run.name=ag", "reward.source=joints"))
+    run = tmp_path / "ag"
+    cfg, episodes = run_episodes(run)
+    assert [e.index for e in episodes] == [0, 1, 2, 3]  # 4 episodes of STEPS steps, all complete
+    assert [e.seed for e in episodes] == [cfg.seed + k for k in range(4)]
+    assert all(e.actions.shape == (STEPS, 6) for e in episodes)
+
+    written = record_agent_demos(run, tmp_path / "data", 2, progress=False)
+    assert [p.name for p in written] == ["agent_0000", "agent_0001"]
+    videos = MultiViewVideos(tmp_path / "data", "train", image_size=32)
+    assert len(videos) == 2 and videos.num_views(0) == 2 and videos.length(0) == STEPS + 1
+    metas = [json.loads((p / "meta.json").read_text()) for p in written]
+    # the first episode is the uniformly random one (init_random_frames = STEPS): left out
+    assert [m["agent_episode"] for m in metas] == [1, 3]
+    assert all(m["play"] and m["play_kind"] == "agent" for m in metas)
+    assert [m["cameras"][1] for m in metas] == SEEN_CAMERAS[:2]
+    assert metas[0]["layout_seed"] == cfg.expert.seed and metas[0]["seed"] == cfg.seed + 1
+
+    # the replay check bites: the same actions from another start pose leave the joint angles
+    moved = replay_rollout(episodes[1].seed + 1, episodes[1].actions, ["third_person_0"],
+                           layout_seed=cfg.expert.seed, image_size=32, num_beads=6)
+    assert np.abs(moved.joints[:STEPS] - episodes[1].joint_pos).max() > 10 * JOINT_TOLERANCE
+    with pytest.raises(ValueError, match="3 complete episodes after its random ones, 4 asked"):
+        record_agent_demos(run, tmp_path / "more", 4, progress=False)
+    with pytest.raises(ValueError, match="count must be a positive integer"):
+        record_agent_demos(run, tmp_path / "none", 0, progress=False)
+    interleaved = tmp_path / "interleaved"
+    interleaved.mkdir()
+    cfg.collector.num_workers = 2
+    OmegaConf.save(cfg, interleaved / "config.yaml")
+    with pytest.raises(ValueError, match="interleaved in the buffer"):
+        run_episodes(interleaved)
