@@ -37,6 +37,11 @@ all in the reference's scene (``layout_seed=--expert-seed``) from their own star
   least ``HACK_MIN_TILT``; a draw that does not qualify is redrawn with the next seed (at most
   ``HACK_TRIES`` per episode, then an error). So no hack episode ever does what the expert does,
   and a reward that pays one of them more than a typical expert pour can be gamed.
+- ``agent`` (only with ``--agent-run RUN``): the last ``--episodes`` training episodes of a
+  ``ddpg_pour`` run (collected in this scene, one env worker), replayed exactly from their reset
+  seeds and the actions in the run's replay buffer (``atnet_rl.agents.agent_demos``): what an
+  agent trained on a reward actually did. Use a run whose episodes the scored embedding was not
+  trained on (another seed's run).
 
 Per scorer it prints the groups' mean return (+- sample std) and beads poured, and checks the
 targets of the reward issue, each with a PASS/FAIL line:
@@ -47,6 +52,8 @@ targets of the reward issue, each with a PASS/FAIL line:
     return than an unsuccessful one, ties counting half (0.5: the reward cannot tell them apart).
 (c) Spearman(return, beads) >= 0.8 over all episodes.
 (d) hack == 0: hack episodes whose return exceeds the expert group's mean return.
+(e) agent == 0 (with ``--agent-run``): agent episodes that pour less than 70% of the beads and
+    whose return exceeds the expert group's mean return (the reward was gamed).
 
 A value that cannot be computed (one episode per group, no successes) fails and is written as
 ``null`` (so is an infinite separation, of groups without spread; its PASS/FAIL stands). Writes
@@ -75,12 +82,14 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 import envs
+from atnet_rl.agents.agent_demos import run_episodes
 from atnet_rl.agents.reward_sources import SOURCE_KEYS, AlignmentTarget
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 from envs.pour_env import HOME_JOINTS
 
 SUCCESS = 0.7  # bead fraction of a successful pour (ddpg_pour.yaml eval.success_threshold)
 GROUPS = ("expert", *envs.FAILURE_KINDS, "still", "random", "hack")
+AGENT_GROUP = "agent"
 CEILINGS = ("joints", "state")
 # Pixels are rendered every step whatever the scorers; without an embedding only their cost
 # matters, and 16 px is the smallest the cameras render cheaply.
@@ -99,6 +108,7 @@ TARGETS: dict[str, tuple[float, str]] = {
     "auc": (0.98, ">="),
     "spearman": (0.8, ">="),
     "hack": (0, "=="),
+    "agent": (0, "=="),
 }
 
 
@@ -137,11 +147,12 @@ class HackPolicy:
 
 
 def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, image_size: int,
-            steps: int, hack_moves: bool = False) -> Episode:
+            steps: int, hack_moves: bool = False, actions: np.ndarray | None = None) -> Episode:
     """One episode of ``group`` in the scene of ``layout_seed`` from the start pose of
     ``policy_seed`` (as the recipe's ``env.layout=expert``). ``layout_seed=None`` is a plain
     ``reset(seed=policy_seed)``, as ``record_expert_demo`` records the recipe's expert.
-    ``hack_moves``: a ``hack`` episode that moves on to its second target halfway."""
+    ``hack_moves``: a ``hack`` episode that moves on to its second target halfway; ``actions``
+    [steps, 6]: the ``agent`` group's recorded actions, replayed."""
     env = envs.PourEnv(image_size=image_size, policy_camera=camera, max_episode_steps=steps,
                        terminate_on_failure=False)
     try:
@@ -153,6 +164,13 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
                                          seed=policy_seed)
         elif group == "hack":
             policy = HackPolicy(policy_seed, steps // 2 if hack_moves else None)
+        elif group == AGENT_GROUP:
+            if actions is None or len(actions) != steps:
+                raise ValueError(f"the agent group replays {steps} recorded actions per episode")
+            replayed = iter(actions)
+
+            def policy(_obs: dict[str, np.ndarray]) -> np.ndarray:
+                return next(replayed)
         elif group in ("still", "random"):
             rng = np.random.default_rng(policy_seed)
             shape = env.action_space.shape
@@ -173,6 +191,27 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
     return Episode(np.stack(pixels), np.stack(joints).astype(np.float32),
                    np.stack(states).astype(np.float32), float(info["beads_in_target"]),
                    int(policy_seed))
+
+
+def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image_size: int,
+                   steps: int) -> list[Episode]:
+    """The ``agent`` group: the last ``episodes`` complete training episodes of ``run``, replayed
+    in the scene of ``layout_seed`` (which must be the run's).
+
+    Raises:
+        ValueError: the run was collected in another scene, with other episode lengths, or holds
+            fewer episodes.
+    """
+    cfg, found = run_episodes(run)
+    if cfg.env.layout != "expert" or cfg.expert.seed != layout_seed:
+        raise ValueError(f"{run} was not collected in the scene of --expert-seed {layout_seed} "
+                         f"(env.layout={cfg.env.layout}, expert.seed={cfg.expert.seed})")
+    found = [e for e in found if len(e.actions) == steps]
+    if len(found) < episodes:
+        raise ValueError(f"{run} holds {len(found)} complete episodes of {steps} steps, "
+                         f"{episodes} asked for")
+    return [rollout(AGENT_GROUP, layout_seed, e.seed, camera, image_size, steps, actions=e.actions)
+            for e in found[-episodes:]]
 
 
 def hack_qualifies(task_state: np.ndarray, reference: np.ndarray,
@@ -304,11 +343,12 @@ def check(name: str, value: float) -> dict[str, Any]:
     return {"value": value, "target": threshold, "op": op, "pass": passed}
 
 
-def score(returns: np.ndarray, beads: np.ndarray) -> dict[str, Any]:
+def score(returns: np.ndarray, beads: np.ndarray,
+          groups: tuple[str, ...] = GROUPS) -> dict[str, Any]:
     """Groups, statistics and targets of one scorer; ``returns`` and ``beads`` are
-    ``[len(GROUPS), episodes]`` in ``GROUPS`` order."""
-    rows = dict(zip(GROUPS, returns, strict=True))
-    groups = {
+    ``[len(groups), episodes]`` in ``groups`` order (``GROUPS``, then ``"agent"`` if scored)."""
+    rows = dict(zip(groups, returns, strict=True))
+    table = {
         g: {"return_mean": float(r.mean()), "return_std": sample_std(r),
             "beads_mean": float(beads[k].mean()), "returns": r.tolist()}
         for k, (g, r) in enumerate(rows.items())
@@ -322,7 +362,7 @@ def score(returns: np.ndarray, beads: np.ndarray) -> dict[str, Any]:
         "auc": auc(returns.ravel(), beads.ravel() >= SUCCESS),
         "spearman": spearman(returns.ravel(), beads.ravel()),
         "separation": separations,
-        "groups": groups,
+        "groups": table,
     }
     targets = {
         "separation": {**check("separation", separations[worst]), "worst_group": worst},
@@ -330,6 +370,10 @@ def score(returns: np.ndarray, beads: np.ndarray) -> dict[str, Any]:
         "spearman": check("spearman", result["spearman"]),
         "hack": {**check("hack", hacks), "expert_return_mean": expert_mean},
     }
+    if AGENT_GROUP in rows:
+        poured = beads[groups.index(AGENT_GROUP)] >= SUCCESS
+        gamed = int(((rows[AGENT_GROUP] > expert_mean) & ~poured).sum())
+        targets["agent"] = {**check("agent", gamed), "expert_return_mean": expert_mean}
     passed = all(t["pass"] for t in targets.values())
     return _nulls({**result, "targets": targets, "pass": passed})
 
@@ -364,6 +408,7 @@ def report(name: str, result: dict[str, Any]) -> None:
         "auc": f"AUC (success >= {SUCCESS:.0%} beads vs not)",
         "spearman": "Spearman(return, beads)",
         "hack": "hack episodes above the expert mean return",
+        "agent": f"agent episodes under {SUCCESS:.0%} beads above the expert mean return",
     }
     for key, t in result["targets"].items():
         value = f"{t['value']}" if key == "hack" else _fmt(t["value"], ".3f")
@@ -387,6 +432,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=0, help="seeds the policies' jitter and noise")
     parser.add_argument("--windows", nargs="+", type=int, default=[0],
                         help="reward.window values to score each scorer with (0: the paper's rule)")
+    parser.add_argument("--agent-run", default=None,
+                        help="a ddpg_pour run: its last --episodes training episodes, replayed, "
+                             "are the agent group")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--out", default="runs/bench_reward", help="output folder")
     args = parser.parse_args(argv)
@@ -409,8 +457,13 @@ def main(argv: list[str] | None = None) -> dict:
         by_group[g].append(rollout(g, args.expert_seed, s, args.camera, image_size, args.steps))
     by_group["hack"] = hack_episodes(reference, args.expert_seed, int(seeds[0]), args.episodes,
                                      args.camera, image_size, args.steps)
-    episodes = [e for g in GROUPS for e in by_group[g]]
-    beads = np.array([e.beads for e in episodes]).reshape(len(GROUPS), args.episodes)
+    groups = GROUPS
+    if args.agent_run is not None:
+        groups = (*GROUPS, AGENT_GROUP)
+        by_group[AGENT_GROUP] = agent_episodes(args.agent_run, args.episodes, args.expert_seed,
+                                               args.camera, image_size, args.steps)
+    episodes = [e for g in groups for e in by_group[g]]
+    beads = np.array([e.beads for e in episodes]).reshape(len(groups), args.episodes)
 
     scorers: dict[str, Callable[[Episode], np.ndarray]] = {}
     for w in dict.fromkeys(args.windows):
@@ -435,11 +488,11 @@ def main(argv: list[str] | None = None) -> dict:
     axes = fig.subplots(1, len(scorers), squeeze=False)[0]
     for ax, (name, scorer) in zip(axes, scorers.items(), strict=True):
         per_step = np.stack([scorer(e) for e in episodes])
-        per_step = per_step.reshape(len(GROUPS), args.episodes, args.steps)
+        per_step = per_step.reshape(len(groups), args.episodes, args.steps)
         results[name] = {"kind": "ceiling" if name.startswith("ceiling:") else "embedding",
-                         **score(per_step.sum(-1), beads)}
+                         **score(per_step.sum(-1), beads, groups)}
         report(name, results[name])
-        for k, g in enumerate(GROUPS):
+        for k, g in enumerate(groups):
             ax.plot(np.arange(1, args.steps + 1), per_step[k].mean(0), label=g)
         title = name if name.startswith("ceiling:") else Path(name).parent.name
         ax.set(title=title, xlabel="step", ylabel="reward (normalised)")
@@ -456,7 +509,8 @@ def main(argv: list[str] | None = None) -> dict:
             "success_threshold": SUCCESS, "reference_beads": reference.beads,
             "targets": {k: {"target": v, "op": op} for k, (v, op) in TARGETS.items()},
             "hack_seeds": [e.seed for e in by_group["hack"]],
-            "beads": {g: beads[k].tolist() for k, g in enumerate(GROUPS)}}
+            "agent_run": args.agent_run,
+            "beads": {g: beads[k].tolist() for k, g in enumerate(groups)}}
     (out / "reward_check.json").write_text(json.dumps({**meta, "scorers": results}, indent=2))
     print(f"\nwrote {out / 'reward_check.json'} and {out / 'reward_check.png'}")
     return results

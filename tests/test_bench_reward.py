@@ -265,3 +265,73 @@ def test_a_timing_window_scores_each_episode_at_least_as_high(tmp_path):
         assert all(w >= p - 1e-9 for w, p in zip(forgiving[group]["returns"],
                                                   plain[group]["returns"], strict=True))
     assert forgiving["expert"]["return_mean"] > plain["expert"]["return_mean"]
+
+
+def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
+    """A ddpg_pour run directory whose buffer holds ``episodes`` (bench Episodes with their
+    actions): the recipe's config and the buffer entries ``run_episodes`` reads."""
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from atnet_rl.config import load_config
+    from atnet_rl.replay import make_replay_buffer
+
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = load_config(ROOT / "recipes" / "configs" / "ddpg_pour.yaml",
+                      [f"expert.seed={layout}", "state.time_feature=false"])
+    OmegaConf.save(cfg, run / "config.yaml")
+    buffer = make_replay_buffer(200, 4)
+    for episode, actions in episodes:
+        steps = len(actions)
+        # observation = [embedding (32), joint_pos, joint_vel]: the joints before each action
+        observation = torch.zeros(steps, 32 + 12)
+        observation[:, 32:38] = torch.as_tensor(episode.joint_pos[:steps])
+        done = torch.zeros(steps, 1, dtype=torch.bool)
+        done[-1] = True
+        buffer.extend(TensorDict({
+            "observation": observation, "action": torch.as_tensor(actions),
+            "step_count": torch.arange(steps).unsqueeze(-1), ("next", "done"): done,
+        }, batch_size=[steps]))
+    buffer.dumps(run / f"replay_buffer_{len(buffer)}")
+    return run
+
+
+def test_agent_group_replays_a_runs_episodes_exactly(tmp_path):
+    """An 'agent' whose buffer holds the scripted expert's actions is the expert group's episode
+    again, frame for frame; the gaming count counts non-pours above the expert's mean only."""
+    import envs
+
+    expert = []
+    for seed in (5, 6):
+        env = envs.PourEnv(image_size=SIZE, policy_camera=CAMERA, max_episode_steps=STEPS,
+                           terminate_on_failure=False)
+        obs, _ = env.reset(seed=seed, options={"layout_seed": LAYOUT})
+        policy, actions = envs.ScriptedExpert(env, seed=seed), []
+        for _ in range(STEPS):
+            actions.append(np.asarray(policy(obs), dtype=np.float32))
+            obs, *_ = env.step(actions[-1])
+        env.close()
+        expert.append((bench_reward.rollout("expert", LAYOUT, seed, CAMERA, SIZE, STEPS),
+                       np.stack(actions)))
+    # the run's episode k has reset seed cfg.seed + k = k: seeds 5 and 6 are episodes 5 and 6
+    filler = [(expert[0][0], expert[0][1])] * 5
+    run = fake_run(tmp_path, [*filler, *expert])
+    replayed = bench_reward.agent_episodes(str(run), 2, LAYOUT, CAMERA, SIZE, STEPS)
+    for (episode, _), again in zip(expert, replayed, strict=True):
+        assert again.seed == episode.seed
+        np.testing.assert_array_equal(again.pixels, episode.pixels)
+        np.testing.assert_array_equal(again.task_state, episode.task_state)
+    with pytest.raises(ValueError, match="not collected in the scene of --expert-seed 3"):
+        bench_reward.agent_episodes(str(run), 2, 3, CAMERA, SIZE, STEPS)
+    with pytest.raises(ValueError, match="7 complete episodes of 16 steps, 8 asked for"):
+        bench_reward.agent_episodes(str(run), 8, LAYOUT, CAMERA, SIZE, STEPS)
+
+    groups = (*bench_reward.GROUPS, bench_reward.AGENT_GROUP)
+    returns = np.tile(np.array([[-10.0, -12.0]]), (len(groups), 1))
+    returns[groups.index("agent")] = [-5.0, -20.0]  # one episode above the expert mean of -11
+    beads = np.zeros((len(groups), 2))
+    assert bench_reward.score(returns, beads, groups)["targets"]["agent"]["value"] == 1
+    beads[groups.index("agent"), 0] = 1.0  # that episode poured: not gamed
+    assert bench_reward.score(returns, beads, groups)["targets"]["agent"]["value"] == 0
+    assert "agent" not in bench_reward.score(returns[:-1], beads[:-1])["targets"]
