@@ -411,7 +411,7 @@ def report(name: str, result: dict[str, Any]) -> None:
         "agent": f"agent episodes under {SUCCESS:.0%} beads above the expert mean return",
     }
     for key, t in result["targets"].items():
-        value = f"{t['value']}" if key == "hack" else _fmt(t["value"], ".3f")
+        value = f"{t['value']}" if key in ("hack", "agent") else _fmt(t["value"], ".3f")
         target = f"{t['op']} {t['target']:g}"
         print(f"  {'PASS' if t['pass'] else 'FAIL'}  {labels[key]}: {value} (target {target})")
     verdict = "all targets met" if result["pass"] else "not every target met"
