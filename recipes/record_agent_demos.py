@@ -2,7 +2,8 @@
 
 The run's own episodes (``atnet_rl.agents.agent_demos``), seen again by the first-person camera and
 a seen third-person camera, become ``<dataset>/train/agent_<i>/`` play demos (``play_kind``
-``"agent"``); an embedding trained on that dataset then sees what the agent did to the scene.
+``"agent"``; ``--prefix`` names them otherwise, one prefix per run); an embedding trained on that
+dataset then sees what the agent did to the scene.
 
 Examples:
     python recipes/record_agent_demos.py runs/ddpg_pour/default   # 48, into runs/datasets/ddpg_pour
@@ -28,8 +29,10 @@ def main(argv: list[str]) -> list[Path]:
     parser.add_argument("--dataset", default="runs/datasets/ddpg_pour",
                         help="dataset root; the demos go to <dataset>/train/agent_<i>/")
     parser.add_argument("--count", type=int, default=48, help="episodes to replay")
+    parser.add_argument("--prefix", default="agent",
+                        help="demo names <prefix>_<i>; one prefix per run whose episodes you add")
     args = parser.parse_args(argv)
-    written = record_agent_demos(args.run, args.dataset, args.count)
+    written = record_agent_demos(args.run, args.dataset, args.count, prefix=args.prefix)
     print(f"{len(written)} agent demos -> {Path(args.dataset) / 'train'}")
     return written
 

@@ -361,6 +361,12 @@ def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
         record_agent_demos(run, tmp_path / "more", 4, progress=False)
     with pytest.raises(ValueError, match="count must be a positive integer"):
         record_agent_demos(run, tmp_path / "none", 0, progress=False)
+    with pytest.raises(ValueError, match="prefix must be a plain file name"):
+        record_agent_demos(run, tmp_path / "none", 1, prefix="../up", progress=False)
+    # another run's demos beside them, under their own prefix
+    other = record_agent_demos(run, tmp_path / "data", 1, prefix="r1_agent", progress=False)
+    assert [p.name for p in other] == ["r1_agent_0000"]
+    assert len(MultiViewVideos(tmp_path / "data", "train", image_size=32)) == 3
     interleaved = tmp_path / "interleaved"
     interleaved.mkdir()
     cfg.collector.num_workers = 2

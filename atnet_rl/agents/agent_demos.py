@@ -100,9 +100,12 @@ def record_agent_demos(
     run_dir: str | os.PathLike,
     dataset_root: str | os.PathLike,
     count: int,
+    prefix: str = AGENT_DEMO_PREFIX,
     progress: bool = True,
 ) -> list[Path]:
-    """Replay ``count`` training episodes of a run as demos ``<dataset_root>/train/agent_<i>``.
+    """Replay ``count`` training episodes of a run as demos ``<dataset_root>/train/<prefix>_<i>``
+    (another ``prefix`` per run keeps the demos of several runs apart: a demo already at a name is
+    replaced).
 
     The episodes are spread evenly over the run's learning (the uniformly random first
     ``collector.init_random_frames`` left out); demo ``i`` is seen by the first-person camera and
@@ -111,13 +114,16 @@ def record_agent_demos(
     ``envs.recording.replay_rollout``.
 
     Raises:
-        ValueError: ``count`` is not a positive integer, or the run has fewer learning episodes.
+        ValueError: ``count`` is not a positive integer, ``prefix`` is not a plain name, or the
+            run has fewer learning episodes.
         RuntimeError: a replay does not reproduce the run's joint angles (the env's code changed).
     """
     from atnet_rl.data import write_demo
 
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise ValueError(f"count must be a positive integer, got {count!r}")
+    if not prefix or Path(prefix).name != prefix:
+        raise ValueError(f"prefix must be a plain file name, got {prefix!r}")
     cfg, episodes = run_episodes(run_dir)
     random_episodes = -(-cfg.collector.init_random_frames // cfg.env.max_episode_steps)
     learning = [e for e in episodes if e.index >= random_episodes]
@@ -140,7 +146,7 @@ def record_agent_demos(
                 f"{error:.3g} rad: the run was made with other env code or settings"
             )
         meta = {**rollout.meta, "agent_run": str(run_dir), "agent_episode": episode.index}
-        path = Path(dataset_root) / "train" / f"{AGENT_DEMO_PREFIX}_{i:04d}"
+        path = Path(dataset_root) / "train" / f"{prefix}_{i:04d}"
         write_demo(path, rollout.frames, rollout.labels, meta, fps=float(rollout.fps))
         written.append(path)
     return written
