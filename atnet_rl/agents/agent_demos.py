@@ -2,7 +2,7 @@
 
 The embedding learns from expert, failed and play demos; an agent then visits states that none of
 them show, and the embedding maps some of them next to the expert's frames: the default run's
-agent (the shipped embedding, seed 0) knocked the target cup over in 40 of 48 of its training
+agent (the shipped embedding, seed 0) knocked the target cup over in 37 of 48 of its training
 episodes replayed here, at a return no better or worse than the expert's pours. Replayed as
 multi-view demos, such episodes teach the time-contrastive embedding what the agent changes in the
 scene (a toppled or dragged target, a cup tilted beside it), so that the reward sees it.
