@@ -45,6 +45,10 @@ kinds do not hold the key). In ``make_dataset`` play demo i of ``train_play`` go
 ``train/play_<kind>_<i>`` with env seed ``seed * 1_000_003 + PLAY_SEED_OFFSET + i``, a range no
 other demo's seed reaches, so adding play demos to a dataset already recorded changes none of
 its demos and reuses none of their seeds.
+
+Replayed episodes (``replay_rollout``): recorded actions from a reset seed (and layout seed) give
+the same trajectory again, seen by any cameras; ``atnet_rl.agents.agent_demos`` makes demos of an
+RL run's own episodes this way (``"play_kind": "agent"``).
 """
 
 from __future__ import annotations
