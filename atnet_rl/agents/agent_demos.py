@@ -43,12 +43,11 @@ class RunEpisode:
     joint_pos: np.ndarray
 
 
-def _state_widths(cfg: DictConfig, width: int) -> tuple[int, int]:
-    """Where ``joint_pos`` sits in a run's ``"observation"``: (start, time-feature width); the
-    entries are ``imitation_env.state_keys``: embedding or task state, joint_pos, joint_vel,
-    [time]."""
+def _joint_pos_start(cfg: DictConfig, width: int) -> int:
+    """Where ``joint_pos`` starts in a run's ``"observation"`` of ``width`` entries: they are
+    ``imitation_env.state_keys``, i.e. embedding or task state, joint_pos, joint_vel[, time]."""
     time_width = 1 + 2 * cfg.state.time_frequencies if cfg.state.time_feature else 0
-    return width - 12 - time_width, time_width
+    return width - 12 - time_width
 
 
 def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisode]]:
@@ -82,7 +81,7 @@ def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisod
     done = data["next", "done"].reshape(-1).numpy()
     observations = data["observation"].numpy()
     actions = data["action"].numpy()
-    start, _ = _state_widths(cfg, observations.shape[-1])
+    start = _joint_pos_start(cfg, observations.shape[-1])
     starts = np.flatnonzero(steps == 0)
     episodes = []
     for k, first in enumerate(starts):
