@@ -8,6 +8,7 @@ embedding are recorded once per module and reused by every run.
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 
 from atnet_rl.agents import (
     ExpertVideoError,
@@ -357,6 +359,14 @@ def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
     moved = replay_rollout(episodes[1].seed + 1, episodes[1].actions, ["third_person_0"],
                            layout_seed=cfg.expert.seed, image_size=32, num_beads=6)
     assert np.abs(moved.joints[:STEPS] - episodes[1].joint_pos).max() > 10 * JOINT_TOLERANCE
+    # a run whose buffer no longer holds the actions it took is refused, not recorded
+    tampered = tmp_path / "tampered"
+    shutil.copytree(run, tampered)
+    storage = next(tampered.glob("replay_buffer_*")) / "storage"
+    actions = TensorDict.load_memmap(storage)["action"]
+    actions[STEPS:2 * STEPS] = -actions[STEPS:2 * STEPS]  # episode 1, in place on disk
+    with pytest.raises(RuntimeError, match="replaying episode 1 of .* leaves its joint angles"):
+        record_agent_demos(tampered, tmp_path / "bad", 2, progress=False)
     with pytest.raises(ValueError, match="3 complete episodes after its random ones, 4 asked"):
         record_agent_demos(run, tmp_path / "more", 4, progress=False)
     with pytest.raises(ValueError, match="count must be a positive integer"):

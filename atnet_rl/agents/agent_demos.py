@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tqdm import tqdm
 
+from atnet_rl.transforms import TimeFeature
 from envs.cameras import FIRST_PERSON, SEEN_CAMERAS
 from envs.recording import replay_rollout
 
@@ -46,8 +47,8 @@ class RunEpisode:
 def _joint_pos_start(cfg: DictConfig, width: int) -> int:
     """Where ``joint_pos`` starts in a run's ``"observation"`` of ``width`` entries: they are
     ``imitation_env.state_keys``, i.e. embedding or task state, joint_pos, joint_vel[, time]."""
-    time_width = 1 + 2 * cfg.state.time_frequencies if cfg.state.time_feature else 0
-    return width - 12 - time_width
+    time = TimeFeature(cfg.env.max_episode_steps, frequencies=cfg.state.time_frequencies)
+    return width - 12 - (time.width if cfg.state.time_feature else 0)
 
 
 def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisode]]:
