@@ -93,17 +93,33 @@ def load_embedding_config(
 
 def training_record(data: MultiViewVideos) -> dict[str, Any]:
     """What a checkpoint keeps of its training demos' meta.json: ``cameras``, the camera specs
-    (eye, target, field of view) by camera, and ``demo_seeds``, their reset seeds; both empty for
-    videos without them (a user's own data set). An env whose cameras differ is told so before it
-    uses the embedding, and an expert video is checked to be none of the training demos."""
+    (eye, target, field of view) by camera, ``demo_seeds``, their reset seeds, and
+    ``rendering``, how the pour world drew them (``envs.scene.rendering``; None for demos
+    recorded before it was kept; absent for videos without camera specs, a user's own data set,
+    whose cameras and seeds are empty too). An env whose cameras or drawing differ is told so
+    before it uses the embedding, and an expert video is checked to be none of the training
+    demos."""
     cameras: dict[str, dict[str, Any]] = {}
     seeds: set[int] = set()
+    renderings: list[dict[str, Any] | None] = []
     for index in range(len(data)):
         meta = data.meta(index)
         cameras.update(meta.get("camera_specs", {}))
         if meta.get("seed") is not None:
             seeds.add(int(meta["seed"]))
-    return {"cameras": cameras, "demo_seeds": sorted(seeds)}
+        if meta.get("camera_specs"):
+            drawn = meta.get("rendering")
+            if drawn not in renderings:
+                renderings.append(drawn)
+    if len(renderings) > 1:
+        raise ValueError(
+            f"the training demos were drawn in {len(renderings)} ways ({renderings}): record "
+            "them again with one (envs.make_dataset keeps only demos drawn as today)"
+        )
+    record: dict[str, Any] = {"cameras": cameras, "demo_seeds": sorted(seeds)}
+    if renderings:
+        record["rendering"] = renderings[0]
+    return record
 
 
 class EmbeddingTrainer:

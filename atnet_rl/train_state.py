@@ -175,7 +175,7 @@ def check_resumable(checkpoint: Mapping[str, Any], net: EmbeddingNet, path: Path
                     record: Mapping[str, Any] | None = None) -> None:
     """Raise ValueError unless ``checkpoint`` holds ``net``'s architecture and config, and (when
     both say) was trained on the demos of ``record`` (``atnet_rl.train.training_record``: their
-    cameras and seeds), so that a run is never continued on another data set."""
+    cameras, seeds and drawing), so that a run is never continued on another data set."""
     if checkpoint["architecture"] != net.architecture:
         raise ValueError(
             f"{path} holds a {checkpoint['architecture']} checkpoint but the config asks for "
@@ -188,10 +188,14 @@ def check_resumable(checkpoint: Mapping[str, Any], net: EmbeddingNet, path: Path
             f"{path} was trained with another net config than the one asked for: "
             f"{'; '.join(differences)}; use another run.name, or run.resume=false to start over"
         )
-    for key in ("cameras", "demo_seeds"):
-        if record and checkpoint.get(key) and record.get(key) and checkpoint[key] != record[key]:
-            raise ValueError(
-                f"{path} was trained on other demos than data.root holds now (their {key} "
-                "differ: re-recorded, or another data set); use another run.name, or "
-                "run.resume=false to start over"
-            )
+    record = record or {}
+    differ = [key for key in ("cameras", "demo_seeds")
+              if checkpoint.get(key) and record.get(key) and checkpoint[key] != record[key]]
+    if record.get("cameras") and checkpoint.get("rendering") != record.get("rendering"):
+        differ.append("rendering")  # a checkpoint that keeps none was drawn the earlier way
+    if differ:
+        raise ValueError(
+            f"{path} was trained on other demos than data.root holds now (their "
+            f"{' and '.join(differ)} differ: re-recorded, or another data set); use another "
+            "run.name, or run.resume=false to start over"
+        )

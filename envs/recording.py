@@ -67,6 +67,7 @@ from tqdm import tqdm
 from envs.cameras import CAMERAS, FIRST_PERSON, SEEN_CAMERAS, UNSEEN_CAMERAS, camera_spec
 from envs.expert import FAILURE_KINDS, ScriptedExpert, _min_jerk
 from envs.pour_env import HOME_JOINTS, MAX_JOINT_VELOCITY, PourEnv
+from envs.scene import EARLIER_RENDERING, rendering
 
 SUCCESS_FRACTION = 0.9
 DATASET_SEED_STRIDE = 1_000_003
@@ -286,6 +287,7 @@ def record_demo(
         "expert_seed": int(expert_seed),
         "cameras": list(cameras),
         "camera_specs": camera_specs(cameras),
+        "rendering": rendering(),
         "failure": failure,
         **_outcome(rollout, num_beads),
     }
@@ -431,6 +433,7 @@ def play_rollout(
         "expert_seed": int(motion_seed) if kind == "perturbed" else None,
         "cameras": list(cameras),
         "camera_specs": camera_specs(cameras),
+        "rendering": rendering(),
         "failure": None,
         "play": True,
         "play_kind": kind,
@@ -530,6 +533,7 @@ def replay_rollout(
         "layout_seed": None if layout_seed is None else int(layout_seed),
         "cameras": list(cameras),
         "camera_specs": camera_specs(cameras),
+        "rendering": rendering(),
         "failure": None,
         "play": True,
         "play_kind": REPLAY_KIND,
@@ -608,14 +612,20 @@ def _run_job(args: tuple[DemoJob, str, int, int, int]) -> tuple[str, dict[str, A
 
 
 def _recorded(path: Path, job: DemoJob) -> bool:
-    """Whether ``job``'s demo is complete at ``path`` and was seen by today's cameras (a demo of
-    an earlier camera framing is recorded again)."""
+    """Whether ``job``'s demo is complete at ``path`` and was seen by today's cameras in today's
+    rendering (a demo of an earlier camera framing or bead drawing is recorded again)."""
     from atnet_rl.data import demo_exists
 
     if not demo_exists(path):
         return False
     meta = json.loads((path / "meta.json").read_text())
-    return meta.get("camera_specs") == camera_specs(job.cameras)
+    return meta.get("camera_specs") == camera_specs(job.cameras) and same_rendering(meta)
+
+
+def same_rendering(record: dict[str, Any]) -> bool:
+    """Whether a demo's meta.json or a checkpoint (``record["rendering"]``; absent or None:
+    ``envs.scene.EARLIER_RENDERING``) was drawn as the scene is drawn today."""
+    return (record.get("rendering") or EARLIER_RENDERING) == rendering()
 
 
 def make_dataset(

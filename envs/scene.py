@@ -10,7 +10,9 @@ Geometry (metres, world frame; the table top is the plane z = 0, the robot faces
   ``link6`` (one multibody, no constraint to drift): its up axis is the flange's +x axis and the
   flange axis (joint 6) runs through the cup's middle, so turning joint 6 tilts the cup sideways.
 - Cups are open boxes built from primitive boxes (a base and four walls) as one compound body.
-- Beads are spheres of ``BEAD_RADIUS`` in three colours.
+- Beads are spheres of ``BEAD_RADIUS`` in three colours, drawn as icosahedra of
+  ``BEAD_DRAWN_RADIUS``: larger than they collide, so that a 64 px camera sees them; the physics,
+  and so every trajectory, does not depend on how they are drawn (:func:`rendering`).
 
 The generated robot URDF is written once per process into the system temp directory (pybullet
 loads robots only from files); mesh paths in it are absolute paths into ``pybullet_data``.
@@ -38,6 +40,21 @@ BEAD_COLORS = ((1.0, 0.25, 0.6, 1.0), (0.15, 0.9, 0.95, 1.0), (1.0, 0.95, 0.2, 1
 
 BEAD_RADIUS = 0.009
 BEAD_MASS = 0.004
+# A 9 mm bead is about one pixel at 64 px, and an embedding trained on such images barely tells a
+# pour from a shallow tilt that pours nothing (docs/results.md, "Seeing the beads"); drawn 1.8x
+# as large, poured and spilled beads are a few pixels each. Collisions keep BEAD_RADIUS.
+BEAD_DRAWN_RADIUS = 1.8 * BEAD_RADIUS
+
+
+def rendering() -> dict[str, float]:
+    """What a demo's meta.json and an embedding checkpoint keep of how the scene is drawn
+    (besides the cameras): two recordings with equal cameras saw the same images only if these
+    are equal too. Recordings that keep none were drawn as :data:`EARLIER_RENDERING`."""
+    return {"bead_drawn_radius": BEAD_DRAWN_RADIUS}
+
+
+# How demos, expert videos and checkpoints that keep no ``rendering`` were drawn.
+EARLIER_RENDERING = {"bead_drawn_radius": BEAD_RADIUS}
 
 
 @dataclass(frozen=True)
@@ -254,7 +271,7 @@ def _spawn_beads(bc: BulletClient, robot: int, num_beads: int) -> tuple[int, ...
     col = bc.createCollisionShape(pybullet.GEOM_SPHERE, radius=BEAD_RADIUS)
     # Seen as icosahedra (20 faces): a bead is a few pixels wide at our sizes, and pybullet's
     # sphere mesh costs TinyRenderer ~0.5 ms per frame for 30 beads.
-    vertices, faces = _icosahedron(BEAD_RADIUS)
+    vertices, faces = _icosahedron(BEAD_DRAWN_RADIUS)
     visuals = [
         bc.createVisualShape(
             pybullet.GEOM_MESH, vertices=vertices, indices=faces, rgbaColor=list(c)

@@ -43,6 +43,9 @@ from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.replay import make_replay_buffer
 from envs.cameras import SEEN_CAMERAS
 from envs.recording import camera_specs, replay_rollout
+from envs.scene import EARLIER_RENDERING, rendering
+
+RENDERING = rendering()
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ddpg_pour.py"
@@ -57,7 +60,8 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
         "demos.counts.train=2", "demos.counts.train_failed=0", "demos.counts.val=1",
         "demos.workers=1", "embedding.train=true",
         "embedding.iterations=2", "embedding.eval_every=2",
-        "embedding.overrides=[data.steps_per_sequence=4,data.window=12,train.progress=false]",
+        "embedding.sequences_per_batch=2", "embedding.steps_per_sequence=4",
+        "embedding.overrides=[data.window=12,train.progress=false]",
         f"collector.total_frames={4 * STEPS}", f"collector.frames_per_batch={STEPS}",
         f"collector.init_random_frames={STEPS}", "buffer.batch_size=8", "buffer.capacity=500",
         "network.hidden_sizes=[16,16]", "exploration.annealing_frames=100",
@@ -82,6 +86,16 @@ def shared(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("shared")
     run_recipe(*tiny(root, root / "runs", "collector.total_frames=12", "eval.every_frames=0"))
     return root
+
+
+def test_the_embedding_is_trained_with_the_recipes_batch_shape(shared, tmp_path):
+    trained = OmegaConf.load(shared / "emb" / "ddpg_pour_atnet_32px_seed0" / "config.yaml")
+    assert (trained.data.sequences_per_batch, trained.data.steps_per_sequence) == (2, 4)
+    assert trained.data.window == 12  # embedding.overrides still apply, after them
+    defaults = OmegaConf.load(CONFIG)
+    assert (defaults.embedding.sequences_per_batch, defaults.embedding.steps_per_sequence) == (8, 4)
+    paper = defaults.presets.paper.embedding
+    assert paper.sequences_per_batch is None and paper.steps_per_sequence is None
 
 
 def eval_numbers(run: Path) -> dict:
@@ -268,10 +282,24 @@ def test_the_shipped_embedding_at_another_image_size_says_to_train_one(tmp_path)
         checked(tmp_path, "embedding.train=false")
 
 
-def checkpoint_with_cameras(tmp_path: Path, cameras: dict) -> Path:
+def checkpoint_with_cameras(tmp_path: Path, cameras: dict,
+                            drawn: dict | None = RENDERING) -> Path:
+    """A checkpoint of an untrained net that says it saw ``cameras`` drawn as ``drawn`` (None:
+    it keeps no drawing, as checkpoints made before the drawing was kept)."""
     checkpoint = {**ATNet(backbone="small", image_size=32).checkpoint(), "cameras": cameras}
+    if drawn is not None:
+        checkpoint["rendering"] = drawn
     torch_save(checkpoint, tmp_path / "net.pt")
     return tmp_path / "net.pt"
+
+
+@pytest.mark.parametrize("drawn", [EARLIER_RENDERING, None], ids=["earlier", "kept-none"])
+def test_embedding_trained_on_beads_drawn_otherwise(tmp_path, drawn):
+    cameras = camera_specs(["third_person_0"])
+    path = checkpoint_with_cameras(tmp_path, cameras, drawn)
+    with pytest.raises(EmbeddingMismatchError, match="an earlier bead drawing"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+    checked(tmp_path, f"embedding.checkpoints.atnet={checkpoint_with_cameras(tmp_path, cameras)}")
 
 
 def test_embedding_trained_with_another_camera_framing(tmp_path):
@@ -305,6 +333,12 @@ def test_an_expert_recorded_with_other_camera_specs_is_recorded_again(tmp_path):
     ensure_expert(cfg, set(), None)
     assert json.loads(meta_path.read_text())["camera_specs"][camera] == camera_specs([camera])[
         camera]
+    meta = json.loads(meta_path.read_text())
+    assert meta["rendering"] == rendering()
+    del meta["rendering"]  # as it was recorded before the beads were drawn larger
+    meta_path.write_text(json.dumps(meta))
+    ensure_expert(cfg, set(), None)
+    assert json.loads(meta_path.read_text())["rendering"] == rendering()
     with pytest.raises(ConfigError, match="expert.seed=10007 is the seed of a demo"):
         ensure_expert(cfg, {10007}, None)
 

@@ -9,7 +9,13 @@ from hypothesis import strategies as st
 
 import envs
 from envs.labels import PourState, fullness_bucket, measure, tilt_bucket, to_frame
-from envs.scene import BEAD_RADIUS, SOURCE_CUP, TARGET_CUP, quaternion_from_axes
+from envs.scene import (
+    BEAD_DRAWN_RADIUS,
+    BEAD_RADIUS,
+    SOURCE_CUP,
+    TARGET_CUP,
+    quaternion_from_axes,
+)
 
 
 @pytest.fixture
@@ -109,6 +115,38 @@ def test_same_seed_same_trajectory_regardless_of_history(env):
     np.testing.assert_array_equal(j1, j2)
     f3, _ = _rollout(env, 4, actions[:0])
     assert not np.array_equal(f1[0], f3[0])
+
+
+def test_beads_are_drawn_larger_than_they_collide_and_the_drawing_leaves_the_physics(
+    monkeypatch,
+):
+    actions = np.random.default_rng(1).uniform(-1, 1, size=(12, 6)).astype(np.float32)
+
+    def run() -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        e = envs.PourEnv(image_size=48, num_beads=30)
+        try:
+            e.reset(seed=2)
+            into_the_cup = e.render_camera("first_person", 64)  # looks down into the source cup
+            _, joints = _rollout(e, 2, actions)
+            bc, beads = e.client, e.scene.beads
+            where = np.array([bc.getBasePositionAndOrientation(b)[0] for b in beads])
+            return into_the_cup, joints, where, bc.getCollisionShapeData(beads[0], -1)[0][3][0]
+        finally:
+            e.close()
+
+    def bead_pixels(frame: np.ndarray) -> int:
+        near = [np.abs(frame.astype(int) - np.array(c[:3]) * 255).max(-1) < 60
+                for c in envs.scene.BEAD_COLORS]
+        return int(np.count_nonzero(np.any(near, 0)))
+
+    big = run()
+    monkeypatch.setattr("envs.scene.BEAD_DRAWN_RADIUS", BEAD_RADIUS)
+    small = run()
+    assert BEAD_DRAWN_RADIUS > BEAD_RADIUS
+    assert big[3] == small[3] == pytest.approx(BEAD_RADIUS)  # they collide as BEAD_RADIUS
+    np.testing.assert_array_equal(big[1], small[1])  # the same arm at every step
+    np.testing.assert_array_equal(big[2], small[2])  # the same beads where they fell
+    assert bead_pixels(big[0]) > 1.5 * bead_pixels(small[0]) > 0  # but seen larger
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])

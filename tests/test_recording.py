@@ -9,6 +9,7 @@ import envs
 from atnet_rl.data import MultiViewVideos, demo_exists
 from envs.cameras import camera_spec
 from envs.recording import DatasetPreset, dataset_jobs
+from envs.scene import rendering
 
 
 def test_recorded_demo_reads_back(tmp_path):
@@ -89,7 +90,10 @@ def test_make_dataset_resumes_and_ignores_worker_count(tmp_path):
     }
 
 
-def test_make_dataset_records_again_a_demo_seen_by_other_cameras(tmp_path):
+@pytest.mark.parametrize("earlier", ["framing", "drawing"])
+def test_make_dataset_records_again_a_demo_seen_by_other_cameras_or_drawn_otherwise(
+    tmp_path, earlier
+):
     import json
 
     preset = DatasetPreset(train=2, train_failed=0, val=0, test=0, test_unseen=0)
@@ -98,10 +102,15 @@ def test_make_dataset_records_again_a_demo_seen_by_other_cameras(tmp_path):
     old, current = (root / j.split / j.name for j in dataset_jobs(preset))
     meta = json.loads((old / "meta.json").read_text())
     camera = next(iter(meta["camera_specs"]))
-    meta["camera_specs"][camera]["fov_deg"] = 50.0  # as an earlier framing recorded it
+    assert meta["rendering"] == rendering()
+    if earlier == "framing":
+        meta["camera_specs"][camera]["fov_deg"] = 50.0  # as an earlier framing recorded it
+    else:
+        del meta["rendering"]  # as recorded before the beads were drawn larger
     (old / "meta.json").write_text(json.dumps(meta))
     stamp = os.stat(current / "meta.json").st_mtime_ns
     envs.make_dataset(root, **kwargs)
-    rerecorded = json.loads((old / "meta.json").read_text())["camera_specs"][camera]
-    assert rerecorded["fov_deg"] == camera_spec(camera).fov_deg != 50.0
+    rerecorded = json.loads((old / "meta.json").read_text())
+    assert rerecorded["camera_specs"][camera]["fov_deg"] == camera_spec(camera).fov_deg != 50.0
+    assert rerecorded["rendering"] == rendering()
     assert os.stat(current / "meta.json").st_mtime_ns == stamp  # the up-to-date demo is kept

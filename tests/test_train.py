@@ -27,9 +27,15 @@ from atnet_rl.files import torch_save
 from atnet_rl.metrics import alignment_error, classification_error, kendall_tau
 from atnet_rl.nets import ATNet, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.train import compare_embeddings, load_embedding_config, train_embedding
+from atnet_rl.train import (
+    compare_embeddings,
+    load_embedding_config,
+    train_embedding,
+    training_record,
+)
 from atnet_rl.train_state import TrainState
 from envs.recording import camera_specs
+from envs.scene import rendering
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO / "recipes" / "configs" / "embedding"
@@ -68,7 +74,7 @@ def dataset(tmp_path_factory) -> Path:
             views, labels = synthetic_demo(10 * s + i)
             write_demo(root / split / f"demo{i}", views, labels,
                        {"cameras": CAMERAS, "camera_specs": camera_specs(CAMERAS),
-                        "seed": 10 * s + i})
+                        "rendering": rendering(), "seed": 10 * s + i})
     return root
 
 
@@ -133,6 +139,18 @@ def test_run_directory_holds_config_metrics_and_checkpoints(trained):
     assert isinstance(load_embedding_net(run / "best.pt"), ATNet)
     # what the demos' meta.json say of the train split, for the env's checks
     assert best["cameras"] == camera_specs(CAMERAS) and best["demo_seeds"] == [0, 1, 2, 3]
+    assert best["rendering"] == rendering()
+
+
+def test_training_demos_drawn_two_ways_are_refused(tmp_path):
+    for i, drawn in enumerate([rendering(), None]):
+        views, labels = synthetic_demo(i)
+        meta = {"cameras": CAMERAS, "camera_specs": camera_specs(CAMERAS), "seed": i}
+        if drawn is not None:
+            meta["rendering"] = drawn
+        write_demo(tmp_path / "train" / f"demo{i}", views, labels, meta)
+    with pytest.raises(ValueError, match="drawn in 2 ways"):
+        training_record(MultiViewVideos(tmp_path, split="train"))
 
 
 def test_shipping_keeps_the_net_and_its_training_record_only(trained, tmp_path):
@@ -141,6 +159,7 @@ def test_shipping_keeps_the_net_and_its_training_record_only(trained, tmp_path):
     kept = read_checkpoint(shipped)
     assert "optimizer" not in kept and "rng" not in kept
     assert set(kept) <= set(KEPT_KEYS) and kept["cameras"] == camera_specs(CAMERAS)
+    assert kept["rendering"] == rendering()
     original = load_embedding_net(result.run_dir / "best.pt").state_dict()
     for key, value in load_embedding_net(shipped).state_dict().items():
         assert torch.equal(value, original[key])

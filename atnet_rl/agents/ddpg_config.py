@@ -86,6 +86,8 @@ class EmbeddingConfig:
     output_root: str = MISSING
     iterations: int = MISSING
     eval_every: int = MISSING
+    sequences_per_batch: int | None = MISSING
+    steps_per_sequence: int | None = MISSING
     paper_preset: bool = MISSING
     pretrained: str | None = MISSING
     overrides: list[str] = MISSING

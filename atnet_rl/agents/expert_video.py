@@ -189,7 +189,8 @@ def record_expert_demo(
     The env is reset with ``seed`` (which fixes the scene layout) and stepped ``episode_steps``
     times with ``envs.ScriptedExpert`` (failures do not end the episode), giving
     ``episode_steps + 1`` frames and joint states. ``meta.json`` holds ``seed``, ``camera``,
-    ``camera_specs`` (so that a later camera framing records it again), ``failure``,
+    ``camera_specs`` and ``rendering`` (so that a later camera framing or bead drawing records it
+    again), ``failure``,
     ``beads_in_target`` (at the end), ``joint_pos`` and ``task_state`` (the env's
     ``info["task_state"]`` per frame, for the ``state`` reward).
 
@@ -204,6 +205,7 @@ def record_expert_demo(
     """
     import envs  # the pybullet world; only this function needs it
     from envs.recording import camera_specs
+    from envs.scene import rendering
 
     env = envs.PourEnv(
         image_size=image_size,
@@ -229,6 +231,7 @@ def record_expert_demo(
         "seed": int(seed),
         "camera": camera,
         "camera_specs": camera_specs([camera]),
+        "rendering": rendering(),
         "failure": failure,
         "beads_in_target": float(info["beads_in_target"]),
         "role": "expert video for ddpg_pour (not in any embedding dataset)",

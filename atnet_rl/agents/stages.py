@@ -158,18 +158,22 @@ def dataset_seeds(root: Path) -> set[int]:
 
 
 def _stale_expert(meta: dict, camera: str) -> bool:
-    """An expert demo recorded before the task state was kept, or with other camera specs."""
-    from envs.recording import camera_specs
+    """An expert demo recorded before the task state was kept, with other camera specs or with
+    the beads drawn otherwise."""
+    from envs.recording import camera_specs, same_rendering
 
     recorded = meta.get("camera_specs", {}).get(camera)
-    return "task_state" not in meta or recorded != camera_specs([camera])[camera]
+    return ("task_state" not in meta or recorded != camera_specs([camera])[camera]
+            or not same_rendering(meta))
 
 
 def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
     """Raises :class:`EmbeddingMismatchError` unless the embedding in ``checkpoint`` was trained
     on demos seen by ``camera`` as the env has it (same eye, target and field of view). A
-    checkpoint that names no cameras (trained on a user's videos) is taken as it is."""
-    from envs.recording import camera_specs
+    checkpoint that names no cameras (trained on a user's videos) is taken as it is; one that
+    does must also have been drawn as the env draws (``envs.scene.rendering``)."""
+    from envs.recording import camera_specs, same_rendering
+    from envs.scene import EARLIER_RENDERING, rendering
 
     trained = checkpoint.get("cameras") or {}
     if not trained:
@@ -186,6 +190,12 @@ def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
             f"{source} was trained on {camera!r} placed at {trained[camera]}, the env has it at "
             f"{current} (another camera framing): train an embedding for these cameras "
             "(embedding.train=true)"
+        )
+    if not same_rendering(checkpoint):
+        drawn = checkpoint.get("rendering") or EARLIER_RENDERING
+        raise EmbeddingMismatchError(
+            f"{source} was trained on images drawn with {drawn}, the env draws {rendering()} "
+            "(an earlier bead drawing): train an embedding for this env (embedding.train=true)"
         )
 
 
@@ -219,6 +229,10 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
     return load_expert_video(directory, steps, image_size=size)
 
 
+# embedding.* keys passed on to the embedding trainer as data.* when not null
+BATCH_SHAPE_KEYS = ("sequences_per_batch", "steps_per_sequence")
+
+
 def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
                      config_dir: Path) -> Path:
     """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
@@ -238,6 +252,8 @@ def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
         f"embedding.image_size={size}",
         f"train.max_iterations={cfg.embedding.iterations}",
         f"train.eval_every={cfg.embedding.eval_every}",
+        *[f"data.{key}={cfg.embedding[key]}" for key in BATCH_SHAPE_KEYS
+          if cfg.embedding[key] is not None],
         f"train.num_threads={cfg.num_threads}",
         f"logger.wandb={cfg.logger.use_wandb}",
         *(["preset=paper"] if cfg.embedding.paper_preset else []),

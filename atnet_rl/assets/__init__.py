@@ -27,8 +27,8 @@ FOLDER = Path(__file__).parent
 
 # What a shipped file keeps of a trainer's checkpoint (atnet_rl.train); the rest (optimizer,
 # RNG states) only matters to resume training.
-KEPT_KEYS = ("architecture", "config", "state_dict", "cameras", "demo_seeds", "train_config",
-             "name", "step", "best_val_error", "best_step", "history")
+KEPT_KEYS = ("architecture", "config", "state_dict", "cameras", "demo_seeds", "rendering",
+             "train_config", "name", "step", "best_val_error", "best_step", "history")
 
 
 def shipped_checkpoint(architecture: str) -> Path | None:

@@ -57,6 +57,10 @@ embedding:
   output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/
   iterations: 6000          # embedding training iterations (train.max_iterations; early stopping may end sooner)
   eval_every: 250           # validation alignment error every so many iterations (train.eval_every)
+  sequences_per_batch: 8    # demos per training batch (data.sequences_per_batch; null: the trainer's 2). The
+                            # N-pair loss takes the batch's other pairs as negatives: from 8 demos some are at
+                            # the same moment, so the embedding must tell pours apart by tilt and beads
+  steps_per_sequence: 4     # time steps per demo in a batch (data.steps_per_sequence; null: the trainer's 16)
   paper_preset: false       # true: the embedding trainer's preset=paper (Inception-v3 at 299 px)
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
   overrides: []             # extra key=value overrides for the embedding trainer's config
@@ -157,6 +161,8 @@ presets:
     embedding:
       iterations: 60000
       eval_every: 1500
+      sequences_per_batch: null  # the paper preset's batches
+      steps_per_sequence: null
       paper_preset: true
       pretrained: weights/inception_v3_google.pth  # ImageNet Inception-v3, a local file you provide
     collector:
