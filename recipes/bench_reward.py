@@ -84,6 +84,8 @@ from tqdm import tqdm
 import envs
 from atnet_rl.agents.agent_demos import run_episodes
 from atnet_rl.agents.reward_sources import SOURCE_KEYS, AlignmentTarget
+from atnet_rl.agents.stages import EmbeddingMismatchError, check_cameras
+from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 from envs.pour_env import HOME_JOINTS
 
@@ -442,6 +444,11 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("nothing to score: give --checkpoint and/or --ceilings")
     torch.set_num_threads(args.threads)
 
+    for path in args.checkpoint:
+        try:  # scored in a world drawn otherwise than its demos, the numbers would mean nothing
+            check_cameras(read_checkpoint(path), args.camera, path)
+        except EmbeddingMismatchError as err:
+            parser.error(str(err))
     embeddings = {path: ATNetEmbedding(path) for path in args.checkpoint}
     sizes = {e.image_size for e in embeddings.values()}
     if len(sizes) > 1:

@@ -16,8 +16,11 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import bench_reward  # noqa: E402
 
+from atnet_rl.files import torch_save  # noqa: E402
 from atnet_rl.nets import ATNet  # noqa: E402
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward  # noqa: E402
+from envs.recording import camera_specs  # noqa: E402
+from envs.scene import EARLIER_RENDERING  # noqa: E402
 
 
 def test_auc_counts_ordered_pairs_and_half_ties():
@@ -220,6 +223,15 @@ def test_nothing_to_score_is_an_argparse_error(capsys):
     with pytest.raises(SystemExit):
         bench_reward.main(["--steps", "4"])
     assert "--checkpoint and/or --ceilings" in capsys.readouterr().err
+
+
+def test_a_checkpoint_drawn_otherwise_is_refused_before_any_rollout(tmp_path, capsys):
+    path = tmp_path / "net.pt"
+    torch_save({**ATNet(backbone="small", image_size=32).checkpoint(),
+                "cameras": camera_specs(["third_person_0"]), "rendering": EARLIER_RENDERING}, path)
+    with pytest.raises(SystemExit):
+        bench_reward.main(["--checkpoint", str(path), "--steps", "4", "--episodes", "1"])
+    assert "an earlier bead drawing" in capsys.readouterr().err
 
 
 def test_end_to_end_scores_checkpoint_and_both_ceilings(tmp_path):
