@@ -220,17 +220,22 @@ def test_resume_with_another_architecture_is_refused_before_training(dataset, tr
     assert not recorder.losses
 
 
-def test_resume_on_other_demos_is_refused_before_training(dataset, trained, tmp_path):
+@pytest.mark.parametrize("other", ["demo_seeds", "rendering"])
+def test_resume_on_other_demos_is_refused_before_training(dataset, trained, tmp_path, other):
     _, _, runs = trained
-    for split in ("train", "val"):  # the same videos, as if recorded again with other seeds
+    for split in ("train", "val"):  # the same videos, recorded again with other seeds or drawing
         for demo in sorted((dataset / split).iterdir()):
             views, labels = synthetic_demo(int(demo.name[-1]))
+            meta = json.loads((demo / "meta.json").read_text())
+            if other == "demo_seeds":
+                meta["seed"] += 1000
+            else:
+                meta["rendering"] = {"bead_drawn_radius": 0.001}
             write_demo(tmp_path / split / demo.name, views, labels,
-                       {"cameras": CAMERAS, "camera_specs": camera_specs(CAMERAS),
-                        "seed": 1000 + int(demo.name[-1])})
+                       {k: meta[k] for k in ("cameras", "camera_specs", "seed", "rendering")})
     recorder = Recorder()
     cfg = tiny_config(tmp_path, runs, "train.max_iterations=20")
-    with pytest.raises(ValueError, match="trained on other demos than data.root holds now"):
+    with pytest.raises(ValueError, match=f"other demos than data.root holds now \\(their {other} "):
         train_embedding(cfg, callback=recorder)
     assert not recorder.losses
 
