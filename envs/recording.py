@@ -622,10 +622,15 @@ def _recorded(path: Path, job: DemoJob) -> bool:
     return meta.get("camera_specs") == camera_specs(job.cameras) and same_rendering(meta)
 
 
+def drawn_as(record: dict[str, Any]) -> dict[str, Any]:
+    """How a demo's meta.json or a checkpoint says it was drawn (``record["rendering"]``; absent
+    or None: made before the drawing was kept, so ``envs.scene.EARLIER_RENDERING``)."""
+    return record.get("rendering") or EARLIER_RENDERING
+
+
 def same_rendering(record: dict[str, Any]) -> bool:
-    """Whether a demo's meta.json or a checkpoint (``record["rendering"]``; absent or None:
-    ``envs.scene.EARLIER_RENDERING``) was drawn as the scene is drawn today."""
-    return (record.get("rendering") or EARLIER_RENDERING) == rendering()
+    """Whether ``record`` (see :func:`drawn_as`) was drawn as the scene is drawn today."""
+    return drawn_as(record) == rendering()
 
 
 def make_dataset(

@@ -33,6 +33,7 @@ from atnet_rl.agents.stages import (
     check_inputs,
     embedding_source,
     ensure_expert,
+    trainer_overrides,
 )
 from atnet_rl.assets import shipped_checkpoint
 from atnet_rl.config import ConfigError, load_config
@@ -41,6 +42,7 @@ from atnet_rl.files import torch_save
 from atnet_rl.nets import TCN, ATNet, ImageSizeError, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.replay import make_replay_buffer
+from atnet_rl.train import load_embedding_config
 from envs.cameras import SEEN_CAMERAS
 from envs.recording import camera_specs, replay_rollout
 from envs.scene import EARLIER_RENDERING, rendering
@@ -92,10 +94,15 @@ def test_the_embedding_is_trained_with_the_recipes_batch_shape(shared, tmp_path)
     trained = OmegaConf.load(shared / "emb" / "ddpg_pour_atnet_32px_seed0" / "config.yaml")
     assert (trained.data.sequences_per_batch, trained.data.steps_per_sequence) == (2, 4)
     assert trained.data.window == 12  # embedding.overrides still apply, after them
-    defaults = OmegaConf.load(CONFIG)
-    assert (defaults.embedding.sequences_per_batch, defaults.embedding.steps_per_sequence) == (8, 4)
-    paper = defaults.presets.paper.embedding
-    assert paper.sequences_per_batch is None and paper.steps_per_sequence is None
+    config_dir = ROOT / "recipes" / "configs" / "embedding"
+    for preset, shape in (([], (8, 4)), (["preset=paper"], None)):
+        cfg = load_config(CONFIG, preset, schema=DDPGConfig)
+        trainer = load_embedding_config(config_dir, "atnet",
+                                        trainer_overrides(cfg, "atnet", tmp_path))
+        if shape is None:  # null: the trainer's paper preset keeps its own batches
+            shape = tuple(load_embedding_config(config_dir, "atnet", ["preset=paper"]).data[k]
+                          for k in ("sequences_per_batch", "steps_per_sequence"))
+        assert (trainer.data.sequences_per_batch, trainer.data.steps_per_sequence) == shape
 
 
 def eval_numbers(run: Path) -> dict:

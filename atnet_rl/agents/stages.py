@@ -172,8 +172,8 @@ def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
     on demos seen by ``camera`` as the env has it (same eye, target and field of view). A
     checkpoint that names no cameras (trained on a user's videos) is taken as it is; one that
     does must also have been drawn as the env draws (``envs.scene.rendering``)."""
-    from envs.recording import camera_specs, same_rendering
-    from envs.scene import EARLIER_RENDERING, rendering
+    from envs.recording import camera_specs, drawn_as, same_rendering
+    from envs.scene import rendering
 
     trained = checkpoint.get("cameras") or {}
     if not trained:
@@ -192,10 +192,10 @@ def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
             "(embedding.train=true)"
         )
     if not same_rendering(checkpoint):
-        drawn = checkpoint.get("rendering") or EARLIER_RENDERING
         raise EmbeddingMismatchError(
-            f"{source} was trained on images drawn with {drawn}, the env draws {rendering()} "
-            "(an earlier bead drawing): train an embedding for this env (embedding.train=true)"
+            f"{source} was trained on images drawn with {drawn_as(checkpoint)}, the env draws "
+            f"{rendering()} (an earlier bead drawing): train an embedding for this env "
+            "(embedding.train=true)"
         )
 
 
@@ -233,18 +233,10 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
 BATCH_SHAPE_KEYS = ("sequences_per_batch", "steps_per_sequence")
 
 
-def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
-                     config_dir: Path) -> Path:
-    """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
-    (and reused when present)."""
-    from atnet_rl.train import load_embedding_config, train_embedding
-
-    source = embedding_source(cfg, architecture)
-    if source is not None:
-        return source
-    assert dataset is not None, "an embedding trained here needs the demos"
+def trainer_overrides(cfg: DictConfig, architecture: str, dataset: Path) -> list[str]:
+    """The embedding trainer's ``key=value`` overrides for this run's embedding."""
     size = cfg.env.image_size
-    overrides = [
+    return [
         f"seed={cfg.seed}",
         f"run.root={cfg.embedding.output_root}",
         f"run.name=ddpg_pour_{architecture}_{size}px_seed{cfg.seed}",
@@ -260,6 +252,20 @@ def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
         *([f"embedding.pretrained={cfg.embedding.pretrained}"] if cfg.embedding.pretrained else []),
         *cfg.embedding.overrides,
     ]
+
+
+def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
+                     config_dir: Path) -> Path:
+    """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
+    (and reused when present)."""
+    from atnet_rl.train import load_embedding_config, train_embedding
+
+    source = embedding_source(cfg, architecture)
+    if source is not None:
+        return source
+    assert dataset is not None, "an embedding trained here needs the demos"
+    size = cfg.env.image_size
+    overrides = trainer_overrides(cfg, architecture, dataset)
     result = train_embedding(load_embedding_config(config_dir, architecture, overrides))
     check_embedding(load_embedding_net(result.best_checkpoint), architecture, size,
                     str(result.best_checkpoint))
