@@ -427,12 +427,14 @@ def test_metrics_are_exact_at_every_matmul_precision(precision, restore_matmul_p
                  kendall_tau([[query, noisy], [query, far]]), kendall_tau([query, far]))
     assert reference[:2] == (alignment_error([[query.double(), noisy.double()],
                                               [query.double(), far.double()]]), 0.0)
+    full = query @ noisy.T
     torch.set_float32_matmul_precision(precision)
     product = query @ noisy.T
-    with torch.no_grad():
-        reduced = not torch.equal(product, (query.double() @ noisy.double().T).float())
     # Where this machine does round the inputs (bfloat16 matrix units: "medium" on recent x86),
-    # the plain float32 product picks other neighbours: the case the search must survive.
+    # the plain float32 product picks other neighbours: the case the search must survive. A CPU
+    # without such units computes "medium" as "highest" (whose product already differs from the
+    # float64 one in the last bits, so that is not the comparison).
+    reduced = not torch.equal(product, full)
     if reduced and precision == "medium":
         distances = noisy.pow(2).sum(1) - 2 * product
         assert (distances.argmin(1) != torch.arange(400)).sum().item() > 100

@@ -48,8 +48,9 @@ demos:
 embedding:
   architecture: atnet       # atnet (AT-Net) or tcn (multi-view TCN baseline)
   train: false              # false: an architecture with a shipped checkpoint (atnet_rl.assets: AT-Net,
-                            # docs/results.md says how it was made) starts from it; true: train one here
-                            # from the demos below. An architecture that ships none is trained here.
+                            # trained on these demos plus 48 agent demos; docs/results.md says how) starts
+                            # from it; true: train one here from the demos below (no agent demos). An
+                            # architecture that ships none is trained here.
   checkpoints:              # your own embedding checkpoints; null: the shipped one or one trained here
     atnet: null             # an ATNet checkpoint (best.pt of atnet_rl.train) at env.image_size
     tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
