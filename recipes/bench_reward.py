@@ -50,7 +50,10 @@ targets of the reward issue, each with a PASS/FAIL line:
     sample std, ddof 1) for every other group ``g``, shallow included; the minimum counts.
 (b) AUC >= 0.98: the probability that a successful pour (>= 70% of the beads) has a higher
     return than an unsuccessful one, ties counting half (0.5: the reward cannot tell them apart).
-(c) Spearman(return, beads) >= 0.8 over all episodes.
+(c) Spearman(return, beads) >= 0.8 over all episodes. Printed with its bound on these episodes
+    (``spearman_bound``: the value of returns that order them exactly by beads, without ties):
+    with most groups pouring nothing, the beads tie and the bound lies below 1, and below 0.8
+    on this bench's groups, where the target cannot be met by any reward.
 (d) hack == 0: hack episodes whose return exceeds the expert group's mean return.
 (e) agent == 0 (with ``--agent-run``): agent episodes that pour less than 70% of the beads and
     whose return exceeds the expert group's mean return (the reward was gamed).
@@ -321,6 +324,17 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
+def spearman_bound(beads: np.ndarray) -> float:
+    """The largest Spearman(return, beads) that returns without ties can reach on ``beads``:
+    that of returns ordering the episodes exactly by their beads. Episodes that pour the same
+    (most pour nothing) share one bead rank while their returns' ranks spread, so the bound is
+    below 1; it does not depend on how the returns order the episodes within such a tie."""
+    order = np.argsort(beads, kind="stable")
+    returns = np.empty(len(beads))
+    returns[order] = np.arange(len(beads))
+    return spearman(returns, beads)
+
+
 def sample_std(x: np.ndarray) -> float:
     """Sample standard deviation (ddof 1); NaN for fewer than two values."""
     return float(np.std(x, ddof=1)) if len(x) >= 2 else float("nan")
@@ -352,7 +366,8 @@ def score(returns: np.ndarray, beads: np.ndarray,
     rows = dict(zip(groups, returns, strict=True))
     table = {
         g: {"return_mean": float(r.mean()), "return_std": sample_std(r),
-            "beads_mean": float(beads[k].mean()), "returns": r.tolist()}
+            "beads_mean": float(beads[k].mean()), "returns": r.tolist(),
+            "beads": beads[k].tolist()}
         for k, (g, r) in enumerate(rows.items())
     }
     separations = {g: separation(rows["expert"], r) for g, r in rows.items() if g != "expert"}
@@ -363,6 +378,7 @@ def score(returns: np.ndarray, beads: np.ndarray,
     result = {
         "auc": auc(returns.ravel(), beads.ravel() >= SUCCESS),
         "spearman": spearman(returns.ravel(), beads.ravel()),
+        "spearman_bound": spearman_bound(beads.ravel()),
         "separation": separations,
         "groups": table,
     }
@@ -415,6 +431,8 @@ def report(name: str, result: dict[str, Any]) -> None:
     for key, t in result["targets"].items():
         value = f"{t['value']}" if key in ("hack", "agent") else _fmt(t["value"], ".3f")
         target = f"{t['op']} {t['target']:g}"
+        if key == "spearman":
+            target += f"; at most {_fmt(result['spearman_bound'], '.3f')} on these beads"
         print(f"  {'PASS' if t['pass'] else 'FAIL'}  {labels[key]}: {value} (target {target})")
     verdict = "all targets met" if result["pass"] else "not every target met"
     print(f"  {'PASS' if result['pass'] else 'FAIL'}  {name}: {verdict}")

@@ -43,6 +43,24 @@ def test_spearman_is_rank_based_with_average_ties():
     assert np.isnan(bench_reward.spearman(x, np.ones(4)))
 
 
+def test_spearman_bound_is_that_of_returns_ordered_by_beads():
+    # bead ranks (1, 1, 1, 3) against return ranks (0, 1, 2, 3): covariance 3, variances 3 and 5
+    beads = np.array([0.0, 1.0, 0.0, 0.0])
+    assert bench_reward.spearman_bound(beads) == pytest.approx(3 / np.sqrt(15), rel=1e-12)
+    assert bench_reward.spearman_bound(np.array([0.3, 0.1, 0.2])) == pytest.approx(1.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.2, 0.7, 1.0]), min_size=3, max_size=30),
+       st.randoms(use_true_random=False))
+def test_no_returns_beat_the_spearman_bound(beads, rnd):
+    beads = np.array(beads)
+    assume(len(np.unique(beads)) > 1)
+    returns = np.array([rnd.random() for _ in beads])
+    assume(len(np.unique(returns)) == len(returns))  # the bound is over returns without ties
+    assert bench_reward.spearman(returns, beads) <= bench_reward.spearman_bound(beads) + 1e-12
+
+
 def test_episode_rewards_score_each_step_against_the_same_expert_step():
     torch.manual_seed(0)
     embedding = ATNetEmbedding(ATNet(backbone="small", image_size=32))
@@ -215,6 +233,9 @@ def test_score_checks_every_target_on_a_constructed_case():
     assert result["targets"]["hack"]["expert_return_mean"] == -10.0
     spearman = bench_reward.spearman(returns.ravel(), beads.ravel())
     assert result["targets"]["spearman"]["value"] == spearman and not spearman >= 0.8
+    # 3 pours among 27 episodes: even returns ordered by beads reach only this
+    assert result["spearman_bound"] == bench_reward.spearman_bound(beads.ravel()) < 0.8
+    assert result["groups"]["expert"]["beads"] == [1.0, 1.0, 1.0]
     assert result["pass"] is False
     assert set(result["separation"]) == set(groups) - {"expert"}
 
