@@ -52,8 +52,8 @@ targets of the reward issue, each with a PASS/FAIL line:
     return than an unsuccessful one, ties counting half (0.5: the reward cannot tell them apart).
 (c) Spearman(return, beads) >= 0.8 over all episodes. Printed with its bound on these episodes
     (``spearman_bound``: the value of returns that order them exactly by beads, without ties):
-    with most groups pouring nothing, the beads tie and the bound lies below 1, and below 0.8
-    on this bench's groups, where the target cannot be met by any reward.
+    with most groups pouring nothing, the beads tie and the bound lies below 1 (0.620 on the
+    default groups, seed 0, 5 episodes each: no reward meets the target there).
 (d) hack == 0: hack episodes whose return exceeds the expert group's mean return.
 (e) agent == 0 (with ``--agent-run``): agent episodes that pour less than 70% of the beads and
     whose return exceeds the expert group's mean return (the reward was gamed).
