@@ -350,6 +350,42 @@ def test_an_expert_recorded_with_other_camera_specs_is_recorded_again(tmp_path):
         ensure_expert(cfg, {10007}, None)
 
 
+@pytest.mark.parametrize(("cameras", "extra", "message"), [
+    ("[third_person_0]", [], r"other than env.policy_camera=third_person_0.*not one: "
+                             r"\['third_person_0'\]"),
+    ("[unseen_0]", [], r"not one: \['unseen_0'\]"),
+    ("[third_person_3,third_person_3]", [], "one is repeated"),
+    ("[third_person_3]", ["reward.source=joints"], "needs reward.source=embedding"),
+    ("[third_person_3]", ["env.layout=random", "expert.video=mine.mp4"],
+     "a user's expert.video does not have"),
+])
+def test_reward_cameras_must_be_other_seen_cameras_of_a_recorded_expert(tmp_path, cameras, extra,
+                                                                          message):
+    with pytest.raises(ConfigError, match=message):
+        checked(tmp_path, f"reward.cameras={cameras}", *extra)
+
+
+def test_embedding_trained_without_a_reward_camera(tmp_path):
+    path = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
+    checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+    with pytest.raises(EmbeddingMismatchError, match="reward camera .reward.cameras. "
+                                                     "'third_person_3'"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}", "reward.cameras=[third_person_3]")
+
+
+def test_the_expert_is_recorded_from_every_reward_camera(tmp_path):
+    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, "reward.cameras=[third_person_3]"),
+                      schema=DDPGConfig)
+    expert = ensure_expert(cfg, set(), None)
+    assert list(expert.views) == ["third_person_3"]
+    view = expert.views["third_person_3"]
+    assert view.shape == expert.frames.shape and not np.array_equal(view, expert.frames)
+    other = load_config(CONFIG, tiny(tmp_path, tmp_path, "env.policy_camera=third_person_3"),
+                        schema=DDPGConfig)
+    alone = ensure_expert(other, set(), None)  # the same demo, recorded for that policy camera
+    assert np.array_equal(alone.frames, view) and np.array_equal(alone.joint_pos, expert.joint_pos)
+
+
 def test_embedding_train_must_be_a_boolean(tmp_path):
     with pytest.raises(ConfigError, match="embedding.train must be true or false"):
         check_inputs(load_config(CONFIG, ["embedding.train=sometimes"]), ["atnet"])

@@ -45,6 +45,7 @@ from atnet_rl.agents.expert_video import (
 from atnet_rl.agents.imitation_env import (
     EMBEDDING_KEY,
     NOT_FOR_BUFFER,
+    ExtraViews,
     SeededEpisodes,
     make_base_env,
     make_pour_env,
@@ -76,6 +77,7 @@ __all__ = [
     "EvaluationResult",
     "ExpertVideo",
     "ExpertVideoError",
+    "ExtraViews",
     "Learner",
     "Progress",
     "RayCluster",

@@ -104,6 +104,7 @@ class ExpertConfig:
 @dataclass
 class RewardConfig:
     source: str = MISSING
+    cameras: list[str] = MISSING
     scale: float = MISSING
     window: int = MISSING
     normalize: bool = MISSING

@@ -41,7 +41,8 @@ def make_envs(
     ``g`` of one ParallelEnv would be.
     """
     net = load_embedding_net(embedding_checkpoint).eval()
-    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net))
+    cameras = tuple(cfg.reward.cameras)
+    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net), cameras)
     common = dict(
         image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
         num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
@@ -49,7 +50,7 @@ def make_envs(
         time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
         terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
-        reward_normalize=cfg.reward.normalize,
+        reward_normalize=cfg.reward.normalize, reward_cameras=cameras,
     )
     workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
     if cfg.collector.backend == "single":

@@ -79,6 +79,8 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
             f"expected one of {envs.SEEN_CAMERAS} (the paper's expert is seen in training)"
         )
+    check_reward_cameras(list(cfg.reward.cameras), cfg.env.policy_camera, cfg.reward.source,
+                         cfg.expert.video is not None)
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
     if cfg.env.layout == "expert" and cfg.expert.video is not None:
@@ -109,6 +111,8 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         try:
             check_embedding(load_embedding_net(checkpoint), name, cfg.env.image_size, str(path))
             check_cameras(checkpoint, cfg.env.policy_camera, str(path))
+            for camera in cfg.reward.cameras:
+                check_cameras(checkpoint, camera, str(path), role="reward camera (reward.cameras)")
         except (EmbeddingMismatchError, ImageSizeError) as err:
             if cfg.embedding.checkpoints[name] is not None:
                 raise
@@ -167,7 +171,8 @@ def _stale_expert(meta: dict, camera: str) -> bool:
             or not same_rendering(meta))
 
 
-def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
+def check_cameras(checkpoint: dict, camera: str, source: str,
+                  role: str = "policy camera (env.policy_camera)") -> None:
     """Raises :class:`EmbeddingMismatchError` unless the embedding in ``checkpoint`` was trained
     on demos seen by ``camera`` as the env has it (same eye, target and field of view). A
     checkpoint that names no cameras (trained on a user's videos) is taken as it is; one that
@@ -180,9 +185,8 @@ def check_cameras(checkpoint: dict, camera: str, source: str) -> None:
         return
     if camera not in trained:
         raise EmbeddingMismatchError(
-            f"{source} was trained on the cameras {sorted(trained)}, not on the env's policy "
-            f"camera {camera!r} (env.policy_camera): pick one of those or train an embedding "
-            "for it (embedding.train=true)"
+            f"{source} was trained on the cameras {sorted(trained)}, not on the env's {role} "
+            f"{camera!r}: pick one of those or train an embedding for it (embedding.train=true)"
         )
     current = camera_specs([camera])[camera]
     if trained[camera] != current:
@@ -204,11 +208,36 @@ def checkpoint_seeds(path: Path) -> set[int]:
     return {int(seed) for seed in read_checkpoint(path).get("demo_seeds", [])}
 
 
+def check_reward_cameras(cameras: list[str], policy_camera: str, source: str,
+                         user_video: bool) -> None:
+    """Raises :class:`ConfigError` unless ``reward.cameras`` names distinct seen cameras other
+    than the policy camera, for the embedding reward with an expert recorded here."""
+    import envs
+
+    if not cameras:
+        return
+    wrong = [c for c in cameras if c not in envs.SEEN_CAMERAS or c == policy_camera]
+    if wrong or len(set(cameras)) != len(cameras):
+        raise ConfigError(
+            f"reward.cameras={cameras}: expected distinct seen cameras other than "
+            f"env.policy_camera={policy_camera} (one of {envs.SEEN_CAMERAS})"
+            + (f"; not one: {wrong}" if wrong else "; one is repeated")
+        )
+    if source != "embedding":
+        raise ConfigError(f"reward.cameras compares embeddings: it needs reward.source=embedding,"
+                          f" got {source}")
+    if user_video:
+        raise ConfigError(
+            "reward.cameras compares the agent with the expert seen from other cameras, which a "
+            "user's expert.video does not have; use reward.cameras=[] or expert.video=null"
+        )
+
+
 def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
                   user_video: ExpertVideo | None) -> ExpertVideo:
     """The expert video: the user's, or one recorded from the policy camera with a seed that
-    none of ``demo_seeds`` (the embeddings' training demos) is."""
-    steps, size = cfg.env.max_episode_steps, cfg.env.image_size
+    none of ``demo_seeds`` (the embeddings' training demos) is, and from each reward camera
+    (``ExpertVideo.views``)."""
     if user_video is not None:
         return user_video
     seed = cfg.expert.seed
@@ -217,15 +246,25 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
             f"expert.seed={seed} is the seed of a demo the embedding trained on: the expert "
             "video must be one it never saw; pick another expert.seed"
         )
-    failure = cfg.expert.failure
-    name = f"seed{seed}_{cfg.env.policy_camera}_{size}px_{steps}steps_{failure or 'success'}"
+    expert = _expert_from(cfg, cfg.env.policy_camera)
+    # The same episode from each reward camera: the seed fixes the scene, the start pose and the
+    # scripted expert's jitter, and rendering does not touch the physics.
+    expert.views = {c: _expert_from(cfg, c).frames for c in cfg.reward.cameras}
+    return expert
+
+
+def _expert_from(cfg: DictConfig, camera: str) -> ExpertVideo:
+    """The recorded expert demo of ``cfg`` seen from ``camera`` (recorded when missing)."""
+    seed, failure = cfg.expert.seed, cfg.expert.failure
+    steps, size = cfg.env.max_episode_steps, cfg.env.image_size
+    name = f"seed{seed}_{camera}_{size}px_{steps}steps_{failure or 'success'}"
     directory = Path(cfg.run.root) / "experts" / name
     meta = directory / "meta.json"
-    if meta.is_file() and _stale_expert(json.loads(meta.read_text()), cfg.env.policy_camera):
+    if meta.is_file() and _stale_expert(json.loads(meta.read_text()), camera):
         shutil.rmtree(directory)
     if not meta.is_file():
-        record_expert_demo(directory, seed, cfg.env.policy_camera, size, cfg.env.num_beads,
-                           steps, failure=failure)
+        record_expert_demo(directory, seed, camera, size, cfg.env.num_beads, steps,
+                           failure=failure)
     return load_expert_video(directory, steps, image_size=size)
 
 

@@ -76,6 +76,9 @@ reward:
   source: embedding         # embedding: the paper's -||E_env(t) - E_expert(t)||; joints: the expert demo's
                             # joint angles; state: its task state (cup position and tilt, bead fractions).
                             # joints and state are ceilings (a perfect embedding) and need a recorded expert
+  cameras: []               # other seen cameras whose view also enters the embedding reward (beyond the paper):
+                            # R_t = -||(e_t, e^c_t, ...) - (E_t, E^c_t, ...)||, the expert recorded from each;
+                            # the state keeps the policy camera only. Needs a recorded expert
   scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)||; 0.1 keeps the critic's targets
                             # O(100): measured, at 1.0 the default run's reward collapsed near episode 230
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
