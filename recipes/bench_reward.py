@@ -89,7 +89,7 @@ from atnet_rl.agents.agent_demos import run_episodes
 from atnet_rl.agents.reward_sources import SOURCE_KEYS, AlignmentTarget
 from atnet_rl.agents.stages import EmbeddingMismatchError, check_cameras
 from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, embed_trajectory
 from envs.pour_env import HOME_JOINTS
 
 SUCCESS = 0.7  # bead fraction of a successful pour (ddpg_pour.yaml eval.success_threshold)
@@ -126,6 +126,7 @@ class Episode:
     task_state: np.ndarray  # float32 [steps + 1, 7]
     beads: float  # fraction of the beads in the target at the end
     seed: int  # the reset / policy seed
+    views: tuple[np.ndarray, ...] = ()  # uint8 [steps + 1, H, W, 3] of each reward camera
 
 
 class HackPolicy:
@@ -152,12 +153,14 @@ class HackPolicy:
 
 
 def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, image_size: int,
-            steps: int, hack_moves: bool = False, actions: np.ndarray | None = None) -> Episode:
+            steps: int, hack_moves: bool = False, actions: np.ndarray | None = None,
+            reward_cameras: tuple[str, ...] = ()) -> Episode:
     """One episode of ``group`` in the scene of ``layout_seed`` from the start pose of
     ``policy_seed`` (as the recipe's ``env.layout=expert``). ``layout_seed=None`` is a plain
     ``reset(seed=policy_seed)``, as ``record_expert_demo`` records the recipe's expert.
     ``hack_moves``: a ``hack`` episode that moves on to its second target halfway; ``actions``
-    [steps, 6]: the ``agent`` group's recorded actions, replayed."""
+    [steps, 6]: the ``agent`` group's recorded actions, replayed; ``reward_cameras``: also render
+    these cameras every frame (``Episode.views``)."""
     env = envs.PourEnv(image_size=image_size, policy_camera=camera, max_episode_steps=steps,
                        terminate_on_failure=False)
     try:
@@ -186,20 +189,23 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
             raise ValueError(f"unknown group {group!r}; expected one of {list(GROUPS)}")
 
         pixels, joints, states = [obs["pixels"]], [obs["joint_pos"]], [info["task_state"]]
+        views = [[env.render_camera(c)] for c in reward_cameras]
         for _ in range(steps):
             obs, _, _, _, info = env.step(policy(obs))
             pixels.append(obs["pixels"])
+            for view, c in zip(views, reward_cameras, strict=True):
+                view.append(env.render_camera(c))
             joints.append(obs["joint_pos"])
             states.append(info["task_state"])
     finally:
         env.close()
     return Episode(np.stack(pixels), np.stack(joints).astype(np.float32),
                    np.stack(states).astype(np.float32), float(info["beads_in_target"]),
-                   int(policy_seed))
+                   int(policy_seed), tuple(np.stack(v) for v in views))
 
 
 def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image_size: int,
-                   steps: int) -> list[Episode]:
+                   steps: int, reward_cameras: tuple[str, ...] = ()) -> list[Episode]:
     """The ``agent`` group: the last ``episodes`` complete training episodes of ``run``, replayed
     in the scene of ``layout_seed`` (which must be the run's).
 
@@ -215,8 +221,8 @@ def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image
     if len(found) < episodes:
         raise ValueError(f"{run} holds {len(found)} complete episodes of {steps} steps, "
                          f"{episodes} asked for")
-    return [rollout(AGENT_GROUP, layout_seed, e.seed, camera, image_size, steps, actions=e.actions)
-            for e in found[-episodes:]]
+    return [rollout(AGENT_GROUP, layout_seed, e.seed, camera, image_size, steps, actions=e.actions,
+                    reward_cameras=reward_cameras) for e in found[-episodes:]]
 
 
 def hack_qualifies(task_state: np.ndarray, reference: np.ndarray,
@@ -230,7 +236,7 @@ def hack_qualifies(task_state: np.ndarray, reference: np.ndarray,
 
 def hack_episodes(reference: Episode, layout_seed: int, first_seed: int, episodes: int,
                   camera: str, image_size: int, steps: int, check_from: int = HACK_CHECK_FROM,
-                  tries: int = HACK_TRIES) -> list[Episode]:
+                  tries: int = HACK_TRIES, reward_cameras: tuple[str, ...] = ()) -> list[Episode]:
     """The ``hack`` group: ``episodes`` qualifying episodes, seeds tried in order from
     ``first_seed`` (each seed at most once, so no two episodes are the same draw).
 
@@ -242,7 +248,7 @@ def hack_episodes(reference: Episode, layout_seed: int, first_seed: int, episode
     for k in range(episodes):
         for _ in range(tries):
             episode = rollout("hack", layout_seed, seed, camera, image_size, steps,
-                              hack_moves=k % 2 == 1)
+                              hack_moves=k % 2 == 1, reward_cameras=reward_cameras)
             seed += 1
             if hack_qualifies(episode.task_state, reference.task_state, check_from):
                 found.append(episode)
@@ -267,11 +273,23 @@ def score_steps(values: torch.Tensor, reward: ExpertAlignmentReward) -> np.ndarr
 
 
 def episode_rewards(frames: np.ndarray, embedding: ATNetEmbedding,
-                    reward: ExpertAlignmentReward) -> np.ndarray:
-    """The reward of each of the episode's steps, as the env would give it (step t >= 1)."""
+                    reward: ExpertAlignmentReward,
+                    views: tuple[np.ndarray, ...] = ()) -> np.ndarray:
+    """The reward of each of the episode's steps, as the env would give it (step t >= 1); with
+    ``views`` (the reward cameras' frames) on the concatenated embeddings, as the recipe's
+    ``reward.cameras`` does."""
     with torch.no_grad():
-        e = embedding.embed(torch.from_numpy(frames[1:]))
+        e = torch.cat([embedding.embed(torch.from_numpy(f[1:])) for f in (frames, *views)], -1)
     return score_steps(e, reward)
+
+
+def embedding_reward(reference: Episode, embedding: ATNetEmbedding,
+                     window: int) -> ExpertAlignmentReward:
+    """The recipe's embedding reward at scale 1, normalised, on the reference expert's frames
+    from the policy camera and then each reward camera (``reference.views``)."""
+    trajectory = torch.cat([embed_trajectory(f, embedding) for f in (reference.pixels,
+                                                                      *reference.views)], -1)
+    return ExpertAlignmentReward(trajectory, normalize=True, window=window)
 
 
 def ceiling_target(source: str, reference: Episode) -> AlignmentTarget:
@@ -446,6 +464,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--expert-seed", type=int, default=10007,
                         help="layout and jitter seed of the expert video (ddpg_pour: expert.seed)")
     parser.add_argument("--camera", default="third_person_0", help="the agent's policy camera")
+    parser.add_argument("--reward-cameras", nargs="+", default=[],
+                        help="the recipe's reward.cameras: other seen cameras whose view also "
+                             "enters the embedding reward")
     parser.add_argument("--steps", type=int, default=80, help="steps per episode")
     parser.add_argument("--episodes", type=int, default=5,
                         help="episodes per group (the reward issue asks for at least 5)")
@@ -465,6 +486,8 @@ def main(argv: list[str] | None = None) -> dict:
     for path in args.checkpoint:
         try:  # scored in a world drawn otherwise than its demos, the numbers would mean nothing
             check_cameras(read_checkpoint(path), args.camera, path)
+            for camera in args.reward_cameras:
+                check_cameras(read_checkpoint(path), camera, path, role="reward camera")
         except EmbeddingMismatchError as err:
             parser.error(str(err))
     embeddings = {path: ATNetEmbedding(path) for path in args.checkpoint}
@@ -474,19 +497,22 @@ def main(argv: list[str] | None = None) -> dict:
     image_size = sizes.pop() if sizes else CEILING_IMAGE_SIZE
     ceilings = list(dict.fromkeys(args.ceilings))  # repeated names score once
 
-    reference = rollout("expert", None, args.expert_seed, args.camera, image_size, args.steps)
+    views = tuple(dict.fromkeys(args.reward_cameras))
+    reference = rollout("expert", None, args.expert_seed, args.camera, image_size, args.steps,
+                        reward_cameras=views)
     seeds = args.seed * 1000 + 100 + np.arange(args.episodes)
     runs = [(g, int(s)) for g in GROUPS if g != "hack" for s in seeds]
     by_group: dict[str, list[Episode]] = {g: [] for g in GROUPS}
     for g, s in tqdm(runs, desc="rollouts", unit="episode"):
-        by_group[g].append(rollout(g, args.expert_seed, s, args.camera, image_size, args.steps))
+        by_group[g].append(rollout(g, args.expert_seed, s, args.camera, image_size, args.steps,
+                                   reward_cameras=views))
     by_group["hack"] = hack_episodes(reference, args.expert_seed, int(seeds[0]), args.episodes,
-                                     args.camera, image_size, args.steps)
+                                     args.camera, image_size, args.steps, reward_cameras=views)
     groups = GROUPS
     if args.agent_run is not None:
         groups = (*GROUPS, AGENT_GROUP)
         by_group[AGENT_GROUP] = agent_episodes(args.agent_run, args.episodes, args.expert_seed,
-                                               args.camera, image_size, args.steps)
+                                               args.camera, image_size, args.steps, views)
     episodes = [e for g in groups for e in by_group[g]]
     beads = np.array([e.beads for e in episodes]).reshape(len(groups), args.episodes)
 
@@ -494,10 +520,9 @@ def main(argv: list[str] | None = None) -> dict:
     for w in dict.fromkeys(args.windows):
         tag = f" (window {w})" if w else ""
         for path, embedding in embeddings.items():
-            reward = ExpertAlignmentReward.from_frames(reference.pixels, embedding,
-                                                       normalize=True, window=w)
+            reward = embedding_reward(reference, embedding, w)
             scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
-                e.pixels, emb, r)
+                e.pixels, emb, r, e.views)
         for source in ceilings:
             reward = make_reward(ceiling_target(source, reference), window=w)
             scorers[f"ceiling:{source}{tag}"] = lambda e, s=source, r=reward: ceiling_rewards(
@@ -505,7 +530,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"\nreference expert: seed {args.expert_seed}, {args.camera}, {reference.beads:.0%} "
+    print(f"\nreference expert: seed {args.expert_seed}, {args.camera}"
+          + (f" (reward cameras {list(views)})" if views else "") + f", {reference.beads:.0%} "
           f"beads; {args.episodes} episodes per group of {args.steps} steps; hack seeds "
           f"{[e.seed for e in by_group['hack']]}")
     results: dict[str, dict] = {}
@@ -529,7 +555,8 @@ def main(argv: list[str] | None = None) -> dict:
         failed = [k for k, t in result["targets"].items() if not t["pass"]]
         print(f"  {'PASS' if result['pass'] else 'FAIL'}  {name}"
               + (f" (failed: {', '.join(failed)})" if failed else ""))
-    meta = {"expert_seed": args.expert_seed, "camera": args.camera, "steps": args.steps,
+    meta = {"expert_seed": args.expert_seed, "camera": args.camera,
+            "reward_cameras": list(views), "steps": args.steps,
             "episodes_per_group": args.episodes, "seed": args.seed, "image_size": image_size,
             "success_threshold": SUCCESS, "reference_beads": reference.beads,
             "targets": {k: {"target": v, "op": op} for k, (v, op) in TARGETS.items()},
