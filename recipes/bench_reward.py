@@ -86,10 +86,11 @@ from tqdm import tqdm
 
 import envs
 from atnet_rl.agents.agent_demos import run_episodes
-from atnet_rl.agents.reward_sources import SOURCE_KEYS, AlignmentTarget
+from atnet_rl.agents.expert_video import ExpertVideo
+from atnet_rl.agents.reward_sources import SOURCE_KEYS, AlignmentTarget, alignment_target
 from atnet_rl.agents.stages import EmbeddingMismatchError, check_cameras
 from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, embed_trajectory
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 from envs.pour_env import HOME_JOINTS
 
 SUCCESS = 0.7  # bead fraction of a successful pour (ddpg_pour.yaml eval.success_threshold)
@@ -283,13 +284,14 @@ def episode_rewards(frames: np.ndarray, embedding: ATNetEmbedding,
     return score_steps(e, reward)
 
 
-def embedding_reward(reference: Episode, embedding: ATNetEmbedding,
-                     window: int) -> ExpertAlignmentReward:
-    """The recipe's embedding reward at scale 1, normalised, on the reference expert's frames
-    from the policy camera and then each reward camera (``reference.views``)."""
-    trajectory = torch.cat([embed_trajectory(f, embedding) for f in (reference.pixels,
-                                                                      *reference.views)], -1)
-    return ExpertAlignmentReward(trajectory, normalize=True, window=window)
+def embedding_target(reference: Episode, embedding: ATNetEmbedding,
+                     cameras: tuple[str, ...] = ()) -> AlignmentTarget:
+    """What ``reward.source=embedding`` compares, built by the recipe's own
+    ``alignment_target`` from the reference expert's frames, with ``reward.cameras=cameras``
+    (``reference.views``, in that order)."""
+    expert = ExpertVideo(reference.pixels, None, Path(f"reference expert {reference.seed}"),
+                         views=dict(zip(cameras, reference.views, strict=True)))
+    return alignment_target("embedding", expert, embedding, cameras)
 
 
 def ceiling_target(source: str, reference: Episode) -> AlignmentTarget:
@@ -485,9 +487,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     for path in args.checkpoint:
         try:  # scored in a world drawn otherwise than its demos, the numbers would mean nothing
-            check_cameras(read_checkpoint(path), args.camera, path)
+            checkpoint = read_checkpoint(path)
+            check_cameras(checkpoint, args.camera, path)
             for camera in args.reward_cameras:
-                check_cameras(read_checkpoint(path), camera, path, role="reward camera")
+                check_cameras(checkpoint, camera, path, role="reward camera")
         except EmbeddingMismatchError as err:
             parser.error(str(err))
     embeddings = {path: ATNetEmbedding(path) for path in args.checkpoint}
@@ -520,7 +523,7 @@ def main(argv: list[str] | None = None) -> dict:
     for w in dict.fromkeys(args.windows):
         tag = f" (window {w})" if w else ""
         for path, embedding in embeddings.items():
-            reward = embedding_reward(reference, embedding, w)
+            reward = make_reward(embedding_target(reference, embedding, views), window=w)
             scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
                 e.pixels, emb, r, e.views)
         for source in ceilings:

@@ -84,7 +84,9 @@ def test_reward_cameras_score_the_concatenated_views():
     frames, view = rng.integers(0, 256, (2, 6, 32, 32, 3), dtype=np.uint8)
     reference = bench_reward.Episode(frames, np.zeros((6, 6), np.float32),
                                      np.zeros((6, 7), np.float32), 1.0, 0, (view,))
-    reward = bench_reward.embedding_reward(reference, embedding, window=0)
+    target = bench_reward.embedding_target(reference, embedding, ("third_person_11",))
+    assert target.key == "reward_embedding"
+    reward = bench_reward.make_reward(target)
     assert np.abs(bench_reward.episode_rewards(frames, embedding, reward, (view,))).max() < 1e-4
     # the policy camera right, the reward camera one step late: only that view's distance counts
     late = np.concatenate([view[:1], view[:-1]])
