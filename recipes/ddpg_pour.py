@@ -16,6 +16,7 @@ A killed run resumes from ``checkpoint.pt`` when started again with the same ``r
 
 from __future__ import annotations
 
+import copy
 import sys
 import time
 from collections.abc import Sequence
@@ -46,7 +47,10 @@ from atnet_rl.agents.factories import (
     make_cluster,
     make_envs,
     make_nstep,
+    make_refresh,
 )
+from atnet_rl.agents.imitation_env import view_keys
+from atnet_rl.agents.refresh import FRAME_INDEX_KEY
 from atnet_rl.agents.report import print_report, write_comparison, write_run_outputs
 from atnet_rl.agents.stages import (
     LABELS,
@@ -70,9 +74,11 @@ FINAL_EVAL_SEED_OFFSET = 2_000_003  # other start poses for the final evaluation
 
 
 def train_ddpg(
-    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, run_dir: Path
+    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, run_dir: Path,
+    dataset: Path | None = None, architecture: str = "atnet",
 ) -> dict[str, Any]:
-    """Trains and evaluates one DDPG agent; resumes from ``run_dir/checkpoint.pt`` if present."""
+    """Trains and evaluates one DDPG agent; resumes from ``run_dir/checkpoint.pt`` if present.
+    ``dataset``: the demos a refresh trains on (``refresh.every_frames`` set)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     save_config(cfg, run_dir / "config.yaml")
     torch.manual_seed(cfg.seed)
@@ -87,7 +93,13 @@ def train_ddpg(
                 " (its states and rewards would not match): use another run.name"
             )
         first_episode = len(stored["progress"]["episodes"])
-    net, train_env, eval_env = make_envs(cfg, embedding_checkpoint, expert, first_episode)
+    envs = make_envs(cfg, embedding_checkpoint, expert, first_episode)
+    net, train_env, eval_env = envs.net, envs.train, envs.eval
+    refresh = make_refresh(cfg, envs, expert, dataset, ROOT / cfg.embedding.config_dir,
+                           architecture) if dataset is not None else None
+    parts = {"refresh": refresh} if refresh is not None else {}
+    not_for_buffer = NOT_FOR_BUFFER + (("pixels", view_keys(cfg.refresh.camera)[0])
+                                       if refresh is not None else ())
 
     actor, policy, learner = make_agent(cfg, eval_env)
     buffer, updates_per_batch = make_buffer(cfg)
@@ -96,7 +108,7 @@ def train_ddpg(
     state = None
     if checkpoint.exists():
         state = checkpoint.load(buffer, learner=learner, exploration=policy[-1],
-                                progress=progress, best_actor=best)
+                                progress=progress, best_actor=best, **parts)
         print(f"{run_dir}: resuming from {checkpoint.path} at {progress.frames} frames")
     logger = RunLogger(run_dir, project=cfg.logger.project, config=to_dict(cfg),
                        use_wandb=cfg.logger.use_wandb,
@@ -119,7 +131,16 @@ def train_ddpg(
                                expert.joint_pos, cfg.eval.success_threshold,
                                keep_frames=keep_frames, seed=seed)
 
+    def rescore(weights: dict[str, torch.Tensor]) -> float:
+        """The evaluation return of ``weights`` under the reward as it is now."""
+        current = copy.deepcopy(actor.state_dict())
+        actor.load_state_dict(weights)
+        score = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()["mean_return"]
+        actor.load_state_dict(current)
+        return score
+
     every, save_every = cfg.eval.every_frames, cfg.run.checkpoint_every_frames
+    refresh_every = cfg.refresh.every_frames
     bar = tqdm.tqdm(total=total_frames, initial=progress.frames, desc="ddpg frames", unit="frame")
     start = time.perf_counter()
     # Not `collector or ()`: truth-testing calls len(collector), which TorchRL 0.14.1's
@@ -130,21 +151,31 @@ def train_ddpg(
         bar.update(data.numel())
         for episode in progress.add_batch(data):
             logger.log(episode, step=progress.frames)
+        if refresh is not None:
+            data.set(FRAME_INDEX_KEY, refresh.add_batch(data))
         if nstep is not None:  # batches end at episode ends, so no n-step target is cut short
             data = nstep(data.clone() if data.ndim > 1 else data.unsqueeze(0))
-        buffer.extend(strip_for_buffer(data, NOT_FOR_BUFFER))
+        buffer.extend(strip_for_buffer(data, not_for_buffer))
         metrics: dict[str, float] = {}
         if progress.frames >= cfg.collector.init_random_frames:
             with timer.stage("learning"):
                 metrics.update(learner.update(buffer, updates_per_batch))
+            if refresh is not None and progress.frames % refresh_every < frames_per_batch:
+                with timer.stage("refresh"):
+                    metrics.update(refresh.refresh(buffer))
         # The next batch is collected with the weights just learned (the single backend runs
         # this very policy; the others get a copy of its weights now, a cost of collection).
         with timer.stage("collect"):
             collector.update_policy_weights_()
         if every and progress.frames % every < frames_per_batch:
             with timer.stage("eval"):
+                # Returns under two refreshes' rewards do not compare: score the kept one again.
+                if refresh is not None and best.weights is not None \
+                        and best.reward_version != refresh.count:
+                    best.score, best.reward_version = rescore(best.weights), refresh.count
                 result = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()
-            best.offer(actor, result["mean_return"], progress.frames)
+            if best.offer(actor, result["mean_return"], progress.frames) and refresh is not None:
+                best.reward_version = refresh.count
             metrics.update(progress.add_evaluation(result))
             bar.set_postfix(success=result["success_rate"],
                             beads=f"{result['mean_beads_in_target']:.2f}")
@@ -152,7 +183,8 @@ def train_ddpg(
         progress.seconds = timer.state_dict()
         if progress.frames % save_every < frames_per_batch or progress.frames >= total_frames:
             checkpoint.save(buffer, progress.frames, learner=learner, exploration=policy[-1],
-                            progress=progress, best_actor=best, embedding_digest=embedding_digest)
+                            progress=progress, best_actor=best, embedding_digest=embedding_digest,
+                            **parts)
         start = time.perf_counter()
     bar.close()
     if collector is not None:
@@ -197,7 +229,7 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     sources = {name: embedding_source(cfg, name) for name in architectures}
     dataset = None
     demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources.values() if s is not None))
-    if None in sources.values():
+    if None in sources.values() or cfg.refresh.every_frames is not None:
         with stages.stage("demos"):
             dataset = ensure_demos(cfg)
         demo_seeds |= dataset_seeds(dataset)
@@ -209,7 +241,8 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
         with stages.stage(f"embedding_{name}"):
             embedding = ensure_embedding(cfg, name, dataset, ROOT / cfg.embedding.config_dir)
         with stages.stage(f"ddpg_{name}"):
-            runs[name] = train_ddpg(cfg, embedding, expert, base / name if cfg.compare else base)
+            runs[name] = train_ddpg(cfg, embedding, expert, base / name if cfg.compare else base,
+                                    dataset, name)
     result: dict[str, Any] = {"runs": runs, "stages": stages.seconds}
     if cfg.compare:
         result["comparison"] = write_comparison(base, runs, cfg.logger.reward_window)

@@ -47,7 +47,8 @@ def collector_of(shared: Path, backend: str, *extra: str):
                                    *TWO_COLLECTORS, *extra), schema=DDPGConfig)
     expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
     checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
-    _, train_env, eval_env = make_envs(cfg, checkpoint, expert)
+    envs = make_envs(cfg, checkpoint, expert)
+    train_env, eval_env = envs.train, envs.eval
     actor, policy, learner = make_agent(cfg, eval_env)
     eval_env.close()
     collector = make_collector(train_env, policy, BATCH, 4 * BATCH, 0, backend=backend,

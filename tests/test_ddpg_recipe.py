@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
@@ -191,6 +192,34 @@ def test_compare_mode_runs_both_embeddings(shared, tmp_path):
     assert "| success rate (>= threshold) |" in (base / "comparison.md").read_text()
 
 
+REFRESH = ("refresh.every_frames=24", "refresh.iterations=2", "refresh.episodes=2")
+
+
+def test_refresh_runs_and_a_resumed_run_refreshes_as_an_uninterrupted_one(shared, tmp_path):
+    run_recipe(*tiny(shared, tmp_path, "run.name=r", *REFRESH))
+    state, stored = buffer_contents(tmp_path / "r")
+    refresh = state["refresh"]
+    assert refresh["count"] == 2 and len(refresh["frames"]) == 4 * STEPS  # at 24 and 48 frames
+    assert len(refresh["pool"]["episodes"]) == 2 and refresh["pool"]["added"] == 4
+    assert sorted(stored["frame_index"].tolist()) == list(range(4 * STEPS))
+    assert "pixels" not in stored.keys() and ("next", "pixels") not in stored.keys(True)
+    assert state["best_actor"]["reward_version"] == 2  # scored again after the last refresh
+    with open(tmp_path / "r" / "metrics.csv") as f:
+        refreshed = [int(r["step"]) for r in csv.DictReader(f) if r["refreshes"]]
+    assert refreshed == [2 * STEPS, 4 * STEPS]
+    assert json.loads((tmp_path / "r" / "throughput.json").read_text())["refresh_s"] > 0
+
+    # stopped after the first refresh's checkpoint, then started again for the whole budget
+    run_recipe(*tiny(shared, tmp_path, "run.name=h", *REFRESH,
+                     f"collector.total_frames={2 * STEPS}"))
+    run_recipe(*tiny(shared, tmp_path, "run.name=h", *REFRESH))
+    resumed, resumed_stored = buffer_contents(tmp_path / "h")
+    assert eval_numbers(tmp_path / "h") == eval_numbers(tmp_path / "r")
+    assert (resumed_stored == stored).all()
+    for key, value in refresh["net"].items():
+        assert torch.equal(resumed["refresh"]["net"][key], value), key
+
+
 def test_two_env_workers(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "run.name=two", "collector.num_workers=2",
                      f"collector.frames_per_batch={2 * STEPS}", "eval.every_frames=0"))
@@ -363,6 +392,35 @@ def test_reward_cameras_must_be_other_seen_cameras_of_a_recorded_expert(tmp_path
                                                                           message):
     with pytest.raises(ConfigError, match=message):
         checked(tmp_path, f"reward.cameras={cameras}", *extra)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["refresh.every_frames=0"], "positive integer"),
+    (["refresh.every_frames=-5"], "positive integer"),
+    (["refresh.every_frames=100", "reward.source=joints"], "needs reward.source=embedding"),
+    (["refresh.every_frames=100", "reward.cameras=[third_person_3]"], "reward.cameras=\\[\\]"),
+    (["refresh.every_frames=100", "collector.backend=multi_sync", "collector.num_collectors=2"],
+     "collector.backend=single"),
+    (["refresh.every_frames=100", "refresh.camera=third_person_0"], "is the policy camera"),
+    (["refresh.every_frames=100", "refresh.iterations=0"], "refresh.iterations must be >= 1"),
+    (["refresh.every_frames=100", "refresh.lr=0"], "refresh.lr must be positive"),
+])
+def test_refresh_settings_are_checked_before_anything_runs(tmp_path, extra, message):
+    with pytest.raises(ConfigError, match=message):
+        checked(tmp_path, *extra)
+
+
+def test_a_refresh_interval_that_is_not_a_number_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="refresh.every_frames"):
+        checked(tmp_path, "refresh.every_frames=often")
+
+
+def test_embedding_trained_without_the_refresh_camera(tmp_path):
+    path = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
+    checked(tmp_path, f"embedding.checkpoints.atnet={path}")
+    with pytest.raises(EmbeddingMismatchError, match="refresh camera .refresh.camera. "
+                                                     "'first_person'"):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}", "refresh.every_frames=100")
 
 
 def test_embedding_trained_without_a_reward_camera(tmp_path):

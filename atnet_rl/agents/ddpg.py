@@ -175,11 +175,15 @@ class Learner:
 
 @dataclass
 class BestActor:
-    """The actor weights with the highest evaluation return so far (``None`` before any)."""
+    """The actor weights with the highest evaluation return so far (``None`` before any).
+
+    ``reward_version``: the refresh count of the reward its score was measured with (the
+    recipe scores it again after a refresh changed the reward)."""
 
     score: float = -math.inf
     frames: int = 0
     weights: dict[str, torch.Tensor] | None = None
+    reward_version: int = 0
 
     def offer(self, actor: torch.nn.Module, score: float, frames: int) -> bool:
         """Keeps ``actor``'s weights if ``score`` beats the best; returns whether it did."""
@@ -190,11 +194,13 @@ class BestActor:
         return True
 
     def state_dict(self) -> dict[str, Any]:
-        return {"score": self.score, "frames": self.frames, "weights": self.weights}
+        return {"score": self.score, "frames": self.frames, "weights": self.weights,
+                "reward_version": self.reward_version}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.score, self.frames = float(state["score"]), int(state["frames"])
         self.weights = state["weights"]
+        self.reward_version = int(state.get("reward_version", 0))
 
 
 @dataclass

@@ -24,7 +24,7 @@ __all__ = [
     "BufferConfig", "CollectorConfig", "DDPGConfig", "DemoCounts", "DemosConfig",
     "EmbeddingCheckpoints", "EmbeddingConfig", "EnvConfig", "EvalConfig", "ExpertConfig",
     "ExplorationConfig", "LoggerConfig", "LossConfig", "NetworkConfig", "OptimConfig",
-    "RayConfig", "RewardConfig", "RunConfig", "StateConfig",
+    "RayConfig", "RefreshConfig", "RewardConfig", "RunConfig", "StateConfig",
 ]  # fmt: skip
 
 
@@ -108,6 +108,15 @@ class RewardConfig:
     scale: float = MISSING
     window: int = MISSING
     normalize: bool = MISSING
+
+
+@dataclass
+class RefreshConfig:
+    every_frames: int | None = MISSING
+    camera: str = MISSING
+    iterations: int = MISSING
+    episodes: int = MISSING
+    lr: float = MISSING
 
 
 @dataclass
@@ -205,6 +214,7 @@ class DDPGConfig:
     embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    refresh: RefreshConfig = field(default_factory=RefreshConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)

@@ -6,8 +6,11 @@ TorchRL's sota-implementations: the recipe's ``main`` composes them and holds th
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import functools
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -20,16 +23,36 @@ from atnet_rl.agents.actor_critic import make_actor, make_critic, make_explorati
 from atnet_rl.agents.collectors import RayCluster
 from atnet_rl.agents.ddpg import Learner, forced_per_update
 from atnet_rl.agents.expert_video import ExpertVideo
-from atnet_rl.agents.imitation_env import WORKER_SEED_STRIDE, make_pour_env, make_worker_env
-from atnet_rl.agents.reward_sources import alignment_target
+from atnet_rl.agents.imitation_env import (
+    WORKER_SEED_STRIDE,
+    make_pour_env,
+    make_worker_env,
+    view_keys,
+)
+from atnet_rl.agents.refresh import EmbeddingRefresh
+from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, alignment_target
+from atnet_rl.data import open_split
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.replay import make_replay_buffer
-from atnet_rl.transforms import ATNetEmbedding
+from atnet_rl.train import load_embedding_config
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
+
+
+@dataclass
+class Envs:
+    """What :func:`make_envs` builds: the state's embedding ``net``, the ``train`` env (or the
+    collector processes' factories), the ``eval`` env, and with ``refresh`` the ``reward_net``
+    that embeds for the reward alone (shared by both envs; ``None`` without refresh)."""
+
+    net: EmbeddingNet
+    train: TransformedEnv | list[Callable[[], TransformedEnv]]
+    eval: TransformedEnv
+    reward_net: EmbeddingNet | None = None
 
 
 def make_envs(
     cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0
-) -> tuple[EmbeddingNet, TransformedEnv | list[Callable[[], TransformedEnv]], TransformedEnv]:
+) -> Envs:
     """The embedding net, the train env and the eval env (pixels kept for the video).
 
     The train env (``collector.backend=single``) holds ``collector.num_workers`` workers and
@@ -39,10 +62,18 @@ def make_envs(
     ``first_episode`` (all workers together); env ``g`` of all of them (collector ``i``, worker
     ``j``: ``g = i * num_workers + j``) is seeded ``seed + g * WORKER_SEED_STRIDE``, as worker
     ``g`` of one ParallelEnv would be.
+
+    With ``refresh.every_frames`` set, the reward embeds with a copy of the net (the one a
+    refresh trains) and the train env keeps its pixels and renders ``refresh.camera`` too.
     """
     net = load_embedding_net(embedding_checkpoint).eval()
+    refresh = cfg.refresh.every_frames is not None
+    reward_net = copy.deepcopy(net).eval() if refresh else None
     cameras = tuple(cfg.reward.cameras)
-    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net), cameras)
+    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(reward_net or net),
+                              cameras)
+    if refresh:
+        target = dataclasses.replace(target, key=REWARD_EMBEDDING_KEY)
     common = dict(
         image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
         num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
@@ -54,9 +85,10 @@ def make_envs(
     )
     workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
     if cfg.collector.backend == "single":
-        train_env = make_pour_env(ATNetEmbedding(net), target, seed=cfg.seed,
-                                  num_workers=workers, first_episode=first_episode // workers,
-                                  **common)
+        train_env = make_pour_env(
+            ATNetEmbedding(net, keep_pixels=refresh), target, seed=cfg.seed, num_workers=workers,
+            first_episode=first_episode // workers, reward_net=reward_net,
+            extra_cameras=(cfg.refresh.camera,) if refresh else (), **common)
     else:
         train_env = [
             functools.partial(
@@ -66,8 +98,32 @@ def make_envs(
                 num_threads=cfg.num_threads, num_workers=workers, **common)
             for i in range(collectors)
         ]
-    eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target, **common)
-    return net, train_env, eval_env
+    eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target,
+                             reward_net=reward_net, **common)
+    return Envs(net, train_env, eval_env, reward_net)
+
+
+def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path,
+                 config_dir: Path, architecture: str) -> EmbeddingRefresh | None:
+    """The refresh of the reward's network (``refresh`` block; ``None`` when it is off), on the
+    demo dataset's train split and the train env's episodes seen from ``refresh.camera``; the
+    batches and the loss's regulariser are the embedding trainer's (``config_dir``)."""
+    if envs.reward_net is None:
+        return None
+    r, e = cfg.refresh, cfg.embedding
+    defaults = load_embedding_config(config_dir, architecture)
+    demos = open_split(dataset, defaults.data.train_split, cfg.env.image_size,
+                       "the refresh's demos")
+    rewards = [t for env in (envs.train, envs.eval) for t in env.transform
+               if isinstance(t, ExpertAlignmentReward)]
+    batches = -(-cfg.collector.total_frames // cfg.collector.frames_per_batch)
+    return EmbeddingRefresh(
+        envs.reward_net, rewards, expert.frames, demos, pixels_key="pixels",
+        view_key=view_keys(r.camera)[0], capacity=batches * cfg.collector.frames_per_batch,
+        iterations=r.iterations, episodes=r.episodes,
+        sequences_per_batch=e.sequences_per_batch or defaults.data.sequences_per_batch,
+        steps_per_sequence=e.steps_per_sequence or defaults.data.steps_per_sequence,
+        lr=r.lr, reg_lambda=defaults.loss.reg_lambda, gamma=cfg.loss.gamma, seed=cfg.seed)
 
 
 def make_cluster(cfg: DictConfig) -> RayCluster:

@@ -8,6 +8,8 @@ One env step, in order::
     TransformedEnv(Compose(                                                  in the main process
       InitTracker,             "is_init" for the Ornstein-Uhlenbeck noise
       StepCounter(N),          "step_count", truncation after N steps
+      [ATNetEmbedding,         pixels -> "reward_embedding" with a second network, the one a
+                               refresh trains (reward_net); pixels kept]
       ATNetEmbedding,          pixels -> "atnet_embedding" (pixels dropped unless kept)
       [ATNetEmbedding,         pixels_<camera> -> one embedding per reward camera, then
        CatTensors]             (atnet_embedding, those) -> "reward_embedding" (reward_cameras)
@@ -57,7 +59,7 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import default_info_dict_reader
 
 from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
-from atnet_rl.nets import check_image_size, load_embedding_net
+from atnet_rl.nets import EmbeddingNet, check_image_size, load_embedding_net
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
 
 EMBEDDING_KEY = "atnet_embedding"
@@ -225,6 +227,8 @@ def make_pour_env(
     reward_window: int = 0,
     reward_normalize: bool = False,
     reward_cameras: tuple[str, ...] = (),
+    reward_net: EmbeddingNet | None = None,
+    extra_cameras: tuple[str, ...] = (),
 ) -> TransformedEnv:
     """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
 
@@ -250,6 +254,12 @@ def make_pour_env(
         reward_cameras (tuple of str): other cameras whose embeddings enter the reward (see the
             module docstring); ``target`` must then compare ``REWARD_EMBEDDING_KEY``, the
             policy camera's expert trajectory and then each reward camera's, concatenated.
+        reward_net (EmbeddingNet, optional): a second network that embeds the policy camera's
+            pixels for the reward alone (into ``REWARD_EMBEDDING_KEY``; ``target`` must be on
+            it), while ``embedding`` stays the state's: the DDPG recipe's ``refresh`` trains it
+            during RL.
+        extra_cameras (tuple of str): cameras rendered into ``pixels_<camera>`` each step and
+            passed through unembedded (the refresh's second view).
 
     Raises:
         atnet_rl.nets.ImageSizeError: the embedding network's image size is not the camera's.
@@ -258,6 +268,11 @@ def make_pour_env(
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     reward_cameras = tuple(reward_cameras)
+    if reward_cameras and reward_net is not None:
+        raise ValueError("reward_cameras and reward_net cannot be combined")
+    if reward_net is not None and target.key != REWARD_EMBEDDING_KEY:
+        raise ValueError(f"a reward_net needs a target on {REWARD_EMBEDDING_KEY!r}, got "
+                         f"one on {target.key!r}")
     if reward_cameras and target.key != REWARD_EMBEDDING_KEY:
         raise ValueError(
             f"reward cameras {list(reward_cameras)} need a target on {REWARD_EMBEDDING_KEY!r} "
@@ -272,7 +287,7 @@ def make_pour_env(
         layout_seed=layout_seed,
         terminate_on_failure=terminate_on_failure,
         first_episode=first_episode,
-        extra_cameras=reward_cameras,
+        extra_cameras=(*reward_cameras, *extra_cameras),
     )
     seeds = [None if seed is None else seed + i * WORKER_SEED_STRIDE for i in range(num_workers)]
     if num_workers == 1:
@@ -288,9 +303,12 @@ def make_pour_env(
                    del_keys=False),
         ExcludeTransform(*embedding_keys),
     ] if reward_cameras else []
+    refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True)
+                 ] if reward_net is not None else []
     transforms = Compose(
         InitTracker(),
         StepCounter(max_episode_steps),
+        *refreshed,
         embedding,
         *views,
         *([TimeFeature(max_episode_steps, out_key=TIME_KEY, frequencies=time_frequencies)]

@@ -6,7 +6,7 @@
   evaluation during training, against frames.
 - ``reward_curve.png``: the paper's Fig. 5 (accumulated reward per training episode).
 - ``throughput.json``: env frames per second (collection alone, and with learning) and the wall
-  time of the collectors' start, collection, learning and evaluation.
+  time of the collectors' start, collection, learning, evaluation and refreshes.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
         "collect_s": collect,
         "learning_s": learning,
         "eval_s": s.get("eval", 0.0),
+        "refresh_s": s.get("refresh", 0.0),
         "collector_start_s": s.get("collector_start", 0.0),
         "env_frames_per_second": frames / collect if collect else 0.0,
         "frames_per_second_with_learning": frames / (collect + learning) if collect else 0.0,
@@ -133,7 +134,8 @@ def print_report(result: dict[str, Any]) -> None:
               f"({t['frames_per_second_with_learning']:.1f} with learning); collector start "
               f"{format_seconds(t['collector_start_s'])}, collection "
               f"{format_seconds(t['collect_s'])}, learning {format_seconds(t['learning_s'])}, "
-              f"evaluation {format_seconds(t['eval_s'])}")
+              f"evaluation {format_seconds(t['eval_s'])}"
+              + (f", refreshes {format_seconds(t['refresh_s'])}" if t["refresh_s"] else ""))
         for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint"):
             if key in run:
                 print(f"  {key:<13} {run[key]}")

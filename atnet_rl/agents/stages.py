@@ -17,6 +17,7 @@ from omegaconf import DictConfig
 from atnet_rl.agents.collectors import check_backend
 from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
 from atnet_rl.agents.factories import make_cluster
+from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint
 from atnet_rl.config import ConfigError
@@ -81,6 +82,7 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         )
     check_reward_cameras(list(cfg.reward.cameras), cfg.env.policy_camera, cfg.reward.source,
                          cfg.expert.video is not None)
+    check_refresh(cfg)
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
     if cfg.env.layout == "expert" and cfg.expert.video is not None:
@@ -113,6 +115,9 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             check_cameras(checkpoint, cfg.env.policy_camera, str(path))
             for camera in cfg.reward.cameras:
                 check_cameras(checkpoint, camera, str(path), role="reward camera (reward.cameras)")
+            if cfg.refresh.every_frames is not None:
+                check_cameras(checkpoint, cfg.refresh.camera, str(path),
+                              role="refresh camera (refresh.camera)")
         except (EmbeddingMismatchError, ImageSizeError) as err:
             if cfg.embedding.checkpoints[name] is not None:
                 raise
@@ -206,6 +211,35 @@ def check_cameras(checkpoint: dict, camera: str, source: str,
 def checkpoint_seeds(path: Path) -> set[int]:
     """The reset seeds of the demos an embedding checkpoint was trained on (``demo_seeds``)."""
     return {int(seed) for seed in read_checkpoint(path).get("demo_seeds", [])}
+
+
+def check_refresh(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` for a ``refresh`` block that cannot run (checked only when
+    ``refresh.every_frames`` is set, except the interval itself)."""
+    r = cfg.refresh
+    try:
+        check_refresh_every(r.every_frames)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if r.every_frames is None:
+        return
+    if cfg.reward.source != "embedding" or list(cfg.reward.cameras):
+        raise ConfigError(
+            "refresh trains the embedding the reward compares: it needs reward.source=embedding "
+            f"and reward.cameras=[], got reward.source={cfg.reward.source}, reward.cameras="
+            f"{list(cfg.reward.cameras)}"
+        )
+    if cfg.collector.backend != "single":
+        raise ConfigError("refresh trains the reward's network in this process, where only "
+                          f"collector.backend=single runs it; got {cfg.collector.backend}")
+    if r.camera == cfg.env.policy_camera:
+        raise ConfigError(f"refresh.camera={r.camera} is the policy camera; the agent's episodes "
+                          "need a second view (first_person, or another seen camera)")
+    for key in ("iterations", "episodes"):
+        if r[key] < 1:
+            raise ConfigError(f"refresh.{key} must be >= 1, got {r[key]}")
+    if not r.lr > 0:
+        raise ConfigError(f"refresh.lr must be positive, got {r.lr}")
 
 
 def check_reward_cameras(cameras: list[str], policy_camera: str, source: str,

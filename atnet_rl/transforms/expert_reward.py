@@ -132,15 +132,29 @@ class ExpertAlignmentReward(Transform):
         expert = expert.detach().to(torch.float32).clone()
         self.register_buffer("expert", expert)
         if normalize:
-            if expert.shape[0] < 2:
-                raise ValueError("normalize=True needs an expert of at least 2 frames")
-            step = self._weighted(expert[1:] - expert[:-1]).norm(dim=-1).mean()
-            if step <= 0:
-                raise ValueError("normalize=True: the expert's frames are all identical")
-            self.register_buffer("expert_step_distance", step)
+            self.register_buffer("expert_step_distance", self._step_distance(expert))
         self.register_buffer(
             "_offsets", torch.arange(-self.window, self.window + 1), persistent=False
         )
+
+    def _step_distance(self, expert: torch.Tensor) -> torch.Tensor:
+        if expert.shape[0] < 2:
+            raise ValueError("normalize=True needs an expert of at least 2 frames")
+        step = self._weighted(expert[1:] - expert[:-1]).norm(dim=-1).mean()
+        if step <= 0:
+            raise ValueError("normalize=True: the expert's frames are all identical")
+        return step
+
+    def set_expert(self, expert: torch.Tensor) -> None:
+        """Replaces the expert trajectory (same ``[T, D]`` shape), and with ``normalize`` its
+        step distance: for an embedding network that changed (the DDPG recipe's ``refresh``)."""
+        expert = torch.as_tensor(expert).detach().to(self.expert)
+        if expert.shape != self.expert.shape or not torch.isfinite(expert).all():
+            raise ValueError(f"the new expert must be a finite {tuple(self.expert.shape)} "
+                             f"tensor; got {tuple(expert.shape)}")
+        self.expert.copy_(expert)
+        if self.normalize:
+            self.expert_step_distance.copy_(self._step_distance(self.expert))
 
     @classmethod
     def from_frames(

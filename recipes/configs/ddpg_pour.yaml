@@ -85,6 +85,16 @@ reward:
   normalize: true           # divide by the expert's mean step distance: a constant factor (same optimum
                             # as the paper's reward) that brings rewards to O(1) whatever the embedding's scale
 
+refresh:                    # beyond the paper: the reward's embedding goes on training on the agent's own
+                            # rollouts during RL (atnet_rl.agents.refresh); the state keeps the first one
+  every_frames: null        # null: off (the paper's fixed embedding); N: a refresh every N frames, from
+                            # collector.init_random_frames on; the expert and the buffer's rewards follow
+  camera: first_person      # the agent's episodes' second view (the first is env.policy_camera), a camera
+                            # the embedding was trained on; the train env renders it each step
+  iterations: 300           # N-pair training iterations per refresh (embedding.sequences_per_batch x
+                            # embedding.steps_per_sequence pairs each, from the demos and the agent's episodes)
+  episodes: 48              # the agent's latest episodes in the refresh's training pool
+  lr: 3.0e-4                # Adam learning rate of the refresh (the embedding trained at 1e-3 from scratch)
 buffer:
   capacity: 100000          # transitions (embeddings + joints, no frames: ~0.5 kB each)
   batch_size: 128           # sampled transitions per update, the newest one included (CER)
