@@ -4,6 +4,8 @@
   state, the time feature and the expert-alignment reward (:func:`make_pour_env`).
 - :mod:`~atnet_rl.agents.reward_sources`: what the reward compares (embedding, joints, task
   state) and the expert's trajectory of it.
+- :mod:`~atnet_rl.agents.refresh`: the reward's embedding trained on the agent's rollouts during
+  RL, the expert re-embedded and the buffer's rewards recomputed (beyond the paper).
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
 - :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the best actor and
   the checkpoint.
