@@ -63,9 +63,10 @@ from atnet_rl.agents.stages import (
     ensure_expert,
 )
 from atnet_rl.config import ConfigError, load_config, save_config, to_dict
-from atnet_rl.files import file_digest
+from atnet_rl.files import file_digest, torch_save
 from atnet_rl.logging import RunLogger
 from atnet_rl.memory import peak_memory_bytes
+from atnet_rl.nets.checkpoint import read_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
@@ -215,6 +216,10 @@ def train_ddpg(
     logger.close()
     outputs = write_run_outputs(run_dir, summary, progress, timer, result.frames, expert,
                                 cfg.logger.reward_window, cfg.eval.video_fps)
+    if refresh is not None:  # the reward's network as it ended, for bench_reward.py
+        outputs["reward_embedding"] = run_dir / "reward_embedding.pt"
+        torch_save(refresh.checkpoint(read_checkpoint(embedding_checkpoint)),
+                   outputs["reward_embedding"])
     return {**outputs, "summary": summary, "episodes": progress.episodes}
 
 

@@ -208,6 +208,10 @@ def test_refresh_runs_and_a_resumed_run_refreshes_as_an_uninterrupted_one(shared
         refreshed = [int(r["step"]) for r in csv.DictReader(f) if r["refreshes"]]
     assert refreshed == [2 * STEPS, 4 * STEPS]
     assert json.loads((tmp_path / "r" / "throughput.json").read_text())["refresh_s"] > 0
+    saved = read_checkpoint(tmp_path / "r" / "reward_embedding.pt")
+    assert saved["refreshes"] == 2 and saved["cameras"]  # the start checkpoint's record kept
+    refreshed = load_embedding_net(saved).state_dict()
+    assert all(torch.equal(refreshed[k], v) for k, v in refresh["net"].items())
 
     # stopped after the first refresh's checkpoint, then started again for the whole budget
     run_recipe(*tiny(shared, tmp_path, "run.name=h", *REFRESH,

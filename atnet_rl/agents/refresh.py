@@ -31,6 +31,7 @@ Examples:
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -287,6 +288,14 @@ class EmbeddingRefresh:
         self.count += 1
         return {"refresh_loss": loss, "refreshes": self.count,
                 "refresh_relabelled": relabelled, "refresh_agent_episodes": len(self.pool.episodes)}
+
+    def checkpoint(self, base: dict[str, Any]) -> dict[str, Any]:
+        """The refreshed network as an embedding checkpoint: ``base`` (the checkpoint the run
+        started from, whose cameras, demo seeds and drawing it keeps) with the trained weights
+        and the number of refreshes, readable by :func:`atnet_rl.nets.load_embedding_net` and
+        ``recipes/bench_reward.py``."""
+        return {**base, "state_dict": copy.deepcopy(self.net.state_dict()),
+                "refreshes": self.count}
 
     def state_dict(self) -> dict[str, Any]:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),

@@ -136,7 +136,8 @@ def print_report(result: dict[str, Any]) -> None:
               f"{format_seconds(t['collect_s'])}, learning {format_seconds(t['learning_s'])}, "
               f"evaluation {format_seconds(t['eval_s'])}"
               + (f", refreshes {format_seconds(t['refresh_s'])}" if t["refresh_s"] else ""))
-        for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint"):
+        for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint",
+                    "reward_embedding"):
             if key in run:
                 print(f"  {key:<13} {run[key]}")
     if "comparison" in result:
