@@ -97,7 +97,7 @@ def train_ddpg(
     envs = make_envs(cfg, embedding_checkpoint, expert, first_episode)
     net, train_env, eval_env = envs.net, envs.train, envs.eval
     refresh = make_refresh(cfg, envs, expert, dataset, ROOT / cfg.embedding.config_dir,
-                           architecture) if dataset is not None else None
+                           architecture)
     parts = {"refresh": refresh} if refresh is not None else {}
     not_for_buffer = NOT_FOR_BUFFER + (("pixels", view_keys(cfg.refresh.camera)[0])
                                        if refresh is not None else ())

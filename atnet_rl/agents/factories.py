@@ -103,13 +103,16 @@ def make_envs(
     return Envs(net, train_env, eval_env, reward_net)
 
 
-def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path,
+def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path | None,
                  config_dir: Path, architecture: str) -> EmbeddingRefresh | None:
     """The refresh of the reward's network (``refresh`` block; ``None`` when it is off), on the
     demo dataset's train split and the train env's episodes seen from ``refresh.camera``; the
     batches and the loss's regulariser are the embedding trainer's (``config_dir``)."""
     if envs.reward_net is None:
         return None
+    if dataset is None:
+        raise ValueError("refresh.every_frames is set: the refresh needs the demo dataset "
+                         "(stages.ensure_demos)")
     r, e = cfg.refresh, cfg.embedding
     defaults = load_embedding_config(config_dir, architecture)
     demos = open_split(dataset, defaults.data.train_split, cfg.env.image_size,

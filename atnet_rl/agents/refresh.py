@@ -97,7 +97,7 @@ class EpisodePool:
 
     def add(self, views: Sequence[torch.Tensor]) -> None:
         """One agent episode: two or more uint8 ``[T, H, W, 3]`` views of the same frames."""
-        views = [torch.as_tensor(v) for v in views]
+        views = [torch.as_tensor(v).clone() for v in views]  # not views of a collector's batch
         if len(views) < 2 or any(v.shape != views[0].shape for v in views):
             raise ValueError(f"an episode needs two or more views of one shape, got "
                              f"{[tuple(v.shape) for v in views]}")
