@@ -4,13 +4,15 @@
     python recipes/ddpg_pour.py reward.source=joints   # the ceiling: a perfect reward
     python recipes/ddpg_pour.py compare=true           # AT-Net vs TCN, same seed and budget
     python recipes/ddpg_pour.py preset=paper           # the paper's scale (GPU / a long night)
+    python recipes/ddpg_pour.py refresh.every_frames=4000  # beyond the paper: refresh the reward
     python recipes/ddpg_pour.py expert.video=my_pour.mp4 env.layout=random
 
 Config: ``recipes/configs/ddpg_pour.yaml`` (every key commented). Stages, each reused when its
 output is under ``runs/``: demos -> expert video -> embedding (``atnet_rl.agents.stages``) -> DDPG
 (the loop below) -> evaluation. Outputs in ``runs/ddpg_pour/<run.name>/``: ``config.yaml``,
 ``metrics.csv``, ``evaluations.csv``, ``eval.json``, ``reward_curve.png``, ``eval_curve.png``,
-``eval_side_by_side.mp4``, ``checkpoint.pt`` (+ ``replay_buffer_<frames>/``), ``throughput.json``.
+``eval_side_by_side.mp4``, ``checkpoint.pt`` (+ ``replay_buffer_<frames>/``), ``throughput.json``,
+and with ``refresh.every_frames`` the refreshed reward network, ``reward_embedding.pt``.
 A killed run resumes from ``checkpoint.pt`` when started again with the same ``run.name``.
 """
 
