@@ -419,20 +419,15 @@ def test_a_refresh_interval_that_is_not_a_number_is_named(tmp_path):
         checked(tmp_path, "refresh.every_frames=often")
 
 
-def test_embedding_trained_without_the_refresh_camera(tmp_path):
+@pytest.mark.parametrize(("option", "message"), [
+    ("reward.cameras=[third_person_3]", "reward camera .reward.cameras. 'third_person_3'"),
+    ("refresh.every_frames=100", "refresh camera .refresh.camera. 'first_person'"),
+])
+def test_embedding_trained_without_a_camera_the_run_needs(tmp_path, option, message):
     path = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
     checked(tmp_path, f"embedding.checkpoints.atnet={path}")
-    with pytest.raises(EmbeddingMismatchError, match="refresh camera .refresh.camera. "
-                                                     "'first_person'"):
-        checked(tmp_path, f"embedding.checkpoints.atnet={path}", "refresh.every_frames=100")
-
-
-def test_embedding_trained_without_a_reward_camera(tmp_path):
-    path = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
-    checked(tmp_path, f"embedding.checkpoints.atnet={path}")
-    with pytest.raises(EmbeddingMismatchError, match="reward camera .reward.cameras. "
-                                                     "'third_person_3'"):
-        checked(tmp_path, f"embedding.checkpoints.atnet={path}", "reward.cameras=[third_person_3]")
+    with pytest.raises(EmbeddingMismatchError, match=message):
+        checked(tmp_path, f"embedding.checkpoints.atnet={path}", option)
 
 
 def test_the_expert_is_recorded_from_every_reward_camera(tmp_path):

@@ -118,6 +118,18 @@ def make_envs(net: ATNet, expert: ExpertVideo):
     return reward_net, train, evaluation
 
 
+def make_refresh(net: ATNet, rewards, expert: ExpertVideo, demos) -> EmbeddingRefresh:
+    """Two iterations at a high learning rate, so that one refresh surely changes the net."""
+    return EmbeddingRefresh(
+        net, rewards, expert.frames, demos, pixels_key="pixels", view_key=view_keys(CAMERA)[0],
+        capacity=4 * STEPS, iterations=2, episodes=4, sequences_per_batch=2,
+        steps_per_sequence=2, lr=1e-2, reg_lambda=0.002, gamma=0.9, seed=0)
+
+
+def rewards_of(*envs_):
+    return [t for env in envs_ for t in env.transform if isinstance(t, ExpertAlignmentReward)]
+
+
 def test_a_refresh_trains_the_rewards_network_retargets_and_relabels_the_buffer(demos):
     torch.manual_seed(0)
     net = ATNet(backbone="small", image_size=32).eval()
@@ -125,13 +137,8 @@ def test_a_refresh_trains_the_rewards_network_retargets_and_relabels_the_buffer(
     frames = np.random.default_rng(1).integers(0, 256, (STEPS + 1, 32, 32, 3), dtype=np.uint8)
     expert = ExpertVideo(frames, np.zeros((STEPS + 1, 6)), envs.__path__[0])
     reward_net, train, evaluation = make_envs(net, expert)
-    rewards = [t for env in (train, evaluation) for t in env.transform
-               if isinstance(t, ExpertAlignmentReward)]
-    refresh = EmbeddingRefresh(
-        reward_net, rewards, expert.frames, demos, pixels_key="pixels",
-        view_key=view_keys(CAMERA)[0], capacity=4 * STEPS, iterations=2, episodes=4,
-        sequences_per_batch=2, steps_per_sequence=2, lr=1e-2, reg_lambda=0.002, gamma=0.9,
-        seed=0)
+    rewards = rewards_of(train, evaluation)
+    refresh = make_refresh(reward_net, rewards, expert, demos)
     buffer = make_replay_buffer(capacity=100, batch_size=4)
     try:
         data = train.rollout(2 * STEPS, break_when_any_done=False)  # two episodes, random actions
@@ -181,13 +188,8 @@ def test_a_refresh_trains_the_rewards_network_retargets_and_relabels_the_buffer(
     # a resumed run's refresh: the same network, target, store and pool
     other_net, other_train, other_eval = make_envs(ATNet(backbone="small", image_size=32), expert)
     try:
-        others = [t for env in (other_train, other_eval) for t in env.transform
-                  if isinstance(t, ExpertAlignmentReward)]
-        restored = EmbeddingRefresh(
-            other_net, others, expert.frames, demos, pixels_key="pixels",
-            view_key=view_keys(CAMERA)[0], capacity=4 * STEPS, iterations=2, episodes=4,
-            sequences_per_batch=2, steps_per_sequence=2, lr=1e-2, reg_lambda=0.002, gamma=0.9,
-            seed=0)
+        others = rewards_of(other_train, other_eval)
+        restored = make_refresh(other_net, others, expert, demos)
         restored.load_state_dict(refresh.state_dict())
         assert all(torch.equal(v, reward_net.state_dict()[k])
                    for k, v in other_net.state_dict().items())
