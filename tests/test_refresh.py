@@ -199,3 +199,25 @@ def test_a_refresh_trains_the_rewards_network_retargets_and_relabels_the_buffer(
     finally:
         other_train.close()
         other_eval.close()
+
+
+def test_only_whole_episodes_long_enough_for_a_batch_enter_the_pool(demos):
+    expert = ExpertVideo(np.zeros((STEPS + 1, 32, 32, 3), np.uint8), np.zeros((STEPS + 1, 6)),
+                         envs.__path__[0])
+    net = ATNet(backbone="small", image_size=32).eval()
+    refresh = make_refresh(net, [ExpertAlignmentReward(torch.randn(STEPS + 1, 32))], expert, demos)
+    # a batch that starts inside an episode, then one of 4 steps, then one of a single step
+    steps = torch.tensor([2, 3, 0, 1, 2, 3, 0])
+    done = torch.zeros(7, 1, dtype=torch.bool)
+    done[[1, 5, 6]] = True
+    pixels = torch.arange(7, dtype=torch.uint8).reshape(7, 1, 1, 1).expand(7, 32, 32, 3)
+    data = TensorDict({"step_count": steps.unsqueeze(-1), "next": {
+        "step_count": (steps + 1).unsqueeze(-1), "done": done, "pixels": pixels,
+        view_keys(CAMERA)[0]: pixels + 100}}, [7])
+    assert refresh.add_batch(data).tolist() == list(range(7))
+    assert refresh.stored == 7 and torch.equal(refresh.frames[:7], pixels)
+    assert len(refresh.pool.episodes) == 1
+    kept = refresh.pool.episodes[0]
+    assert torch.equal(kept[0], pixels[2:6]) and torch.equal(kept[1], pixels[2:6] + 100)
+    with pytest.raises(ValueError, match="the frame store holds 16 frames"):
+        refresh.add_batch(torch.cat([data, data]))

@@ -217,7 +217,10 @@ class EmbeddingRefresh:
             start = 0
             for end in ends:
                 episode = row[start: end + 1]
-                if bool((episode["step_count"][0] == 0).all()):  # whole episodes only
+                # whole episodes only, long enough for a batch's time steps (an episode that
+                # terminate_on_failure ended early may not be)
+                if bool((episode["step_count"][0] == 0).all()) \
+                        and len(episode) >= self.sampler.steps_per_sequence:
                     self.pool.add([episode["next", self.pixels_key],
                                    episode["next", self.view_key]])
                 start = end + 1
