@@ -89,6 +89,23 @@ def npairs_loss(anchor: Tensor, positive: Tensor, labels: Tensor | None = None,
     return cross_entropy + 0.25 * reg_lambda * regulariser
 
 
+def time_contrastive_loss(model: torch.nn.Module, batch: dict[str, Tensor],
+                          reg_lambda: float = 0.002,
+                          device: torch.device | str | None = None) -> Tensor:
+    """The N-pair loss of one :class:`~atnet_rl.data.TimeContrastiveSampler` batch (``anchor``,
+    ``positive``, ``labels``) under ``model``.
+
+    Anchors and positives go through the net as one batch of 2N images: one set of batch-norm
+    statistics, as the TCN reference's 32-image batches.
+    """
+    anchor = batch["anchor"].to(device, non_blocking=True) if device else batch["anchor"]
+    positive = batch["positive"].to(device, non_blocking=True) if device else batch["positive"]
+    embeddings = model(torch.cat([anchor, positive]))
+    n = len(anchor)
+    labels = batch["labels"].to(embeddings.device)
+    return npairs_loss(embeddings[:n], embeddings[n:], labels, reg_lambda)
+
+
 def _semihard_triplet(embeddings: Tensor, positive_mask: Tensor, negative_mask: Tensor,
                       margin: float) -> Tensor:
     """Mean hinge over the positive pairs, each with its semi-hard (else hardest-far) negative.

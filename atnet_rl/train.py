@@ -51,7 +51,7 @@ from atnet_rl.distributed import Distributed, resolve_device, setup_distributed
 from atnet_rl.evaluation import ComparisonResult, compare_runs, embed_dataset
 from atnet_rl.files import torch_save
 from atnet_rl.logging import RunLogger
-from atnet_rl.losses import npairs_loss
+from atnet_rl.losses import time_contrastive_loss
 from atnet_rl.memory import peak_memory_bytes
 from atnet_rl.metrics import alignment_error
 from atnet_rl.nets import EmbeddingNet, build_net
@@ -179,17 +179,9 @@ class EmbeddingTrainer:
     # -- the method to override ----------------------------------------------------------------
 
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The training loss of one sampler batch (``anchor``, ``positive``, ``labels``).
-
-        Anchors and positives go through the net as one batch of 2N images: one set of
-        batch-norm statistics, as the TCN reference's 32-image batches.
-        """
-        anchor = batch["anchor"].to(self.device, non_blocking=True)
-        positive = batch["positive"].to(self.device, non_blocking=True)
-        embeddings = self.model(torch.cat([anchor, positive]))
-        n = len(anchor)
-        return npairs_loss(embeddings[:n], embeddings[n:], batch["labels"].to(self.device),
-                           self.cfg.loss.reg_lambda)
+        """The training loss of one sampler batch (``anchor``, ``positive``, ``labels``):
+        :func:`atnet_rl.losses.time_contrastive_loss`."""
+        return time_contrastive_loss(self.model, batch, self.cfg.loss.reg_lambda, self.device)
 
     # -- resume --------------------------------------------------------------------------------
 

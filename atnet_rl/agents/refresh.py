@@ -41,7 +41,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 
 from atnet_rl.data import MultiViewVideos, TimeContrastiveSampler
-from atnet_rl.losses import npairs_loss
+from atnet_rl.losses import time_contrastive_loss
 from atnet_rl.nets import EmbeddingNet
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, embed_trajectory
 
@@ -232,9 +232,7 @@ class EmbeddingRefresh:
         total = 0.0
         for k in range(self.iterations):
             batch = self.sampler.batch(self.count * self.iterations + k)
-            n = len(batch["anchor"])
-            embeddings = self.net(torch.cat([batch["anchor"], batch["positive"]]))
-            loss = npairs_loss(embeddings[:n], embeddings[n:], batch["labels"], self.reg_lambda)
+            loss = time_contrastive_loss(self.net, batch, self.reg_lambda)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -303,8 +301,7 @@ class EmbeddingRefresh:
     def state_dict(self) -> dict[str, Any]:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "pool": self.pool.state_dict(), "frames": self.frames[: self.stored].clone(),
-                "steps": self.steps[: self.stored].clone(), "count": self.count,
-                "expert": self.rewards[0].expert.clone()}
+                "steps": self.steps[: self.stored].clone(), "count": self.count}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.net.load_state_dict(state["net"])
@@ -315,5 +312,4 @@ class EmbeddingRefresh:
         self.frames[: self.stored] = state["frames"]
         self.steps[: self.stored] = state["steps"]
         self.count = int(state["count"])
-        for reward in self.rewards:
-            reward.set_expert(state["expert"])
+        self.retarget()  # the expert trajectory follows from the network
