@@ -50,6 +50,7 @@ from atnet_rl.agents.factories import (
     make_envs,
     make_nstep,
     make_refresh,
+    make_selection,
 )
 from atnet_rl.agents.imitation_env import view_keys
 from atnet_rl.agents.refresh import FRAME_INDEX_KEY
@@ -104,6 +105,7 @@ def train_ddpg(
     not_for_buffer = NOT_FOR_BUFFER + (("pixels", view_keys(cfg.refresh.camera)[0])
                                        if refresh is not None else ())
 
+    scorers = make_selection(cfg, envs, expert)
     actor, policy, learner = make_agent(cfg, eval_env)
     buffer, updates_per_batch = make_buffer(cfg)
     nstep = make_nstep(cfg)
@@ -132,13 +134,14 @@ def train_ddpg(
     def evaluate(episodes: int, seed: int, keep_frames: bool = False):
         return evaluate_policy(eval_env, actor, episodes, cfg.env.max_episode_steps,
                                expert.joint_pos, cfg.eval.success_threshold,
-                               keep_frames=keep_frames, seed=seed)
+                               keep_frames=keep_frames, seed=seed, scorers=scorers)
 
     def rescore(weights: dict[str, torch.Tensor]) -> float:
-        """The evaluation return of ``weights`` under the reward as it is now."""
+        """The evaluation score of ``weights`` under the reward as it is now."""
         current = copy.deepcopy(actor.state_dict())
         actor.load_state_dict(weights)
-        score = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()["mean_return"]
+        score = evaluate(cfg.eval.episodes,
+                         cfg.seed + EVAL_SEED_OFFSET).summary()["selection_score"]
         actor.load_state_dict(current)
         return score
 
@@ -177,7 +180,8 @@ def train_ddpg(
                         and best.reward_version != refresh.count:
                     best.score, best.reward_version = rescore(best.weights), refresh.count
                 result = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()
-            if best.offer(actor, result["mean_return"], progress.frames) and refresh is not None:
+            if best.offer(actor, result["selection_score"], progress.frames) \
+                    and refresh is not None:
                 best.reward_version = refresh.count
             metrics.update(progress.add_evaluation(result))
             bar.set_postfix(success=result["success_rate"],
@@ -197,11 +201,13 @@ def train_ddpg(
         train_env.close(raise_if_closed=False)
 
     # The final evaluation, on start poses no evaluation during training saw, of the actor with
-    # the best evaluation return (the reward the agent is trained on; the beads are not used).
+    # the best evaluation score (the reward the agent is trained on, seen from the policy camera
+    # and each eval.select_cameras; the beads are not used).
     final_actor = "last"
     if cfg.eval.keep_best and best.weights is not None:
         actor.load_state_dict(best.weights)
-        final_actor = f"best (evaluation return at {best.frames} frames)"
+        final_actor = (f"best (evaluation {'score' if scorers else 'return'} at {best.frames} "
+                       "frames)")
     with timer.stage("eval"):
         result = evaluate(cfg.eval.final_episodes, cfg.seed + FINAL_EVAL_SEED_OFFSET, True)
     eval_env.close()

@@ -128,7 +128,8 @@ def check_outputs(run: Path, stdout: str) -> None:
     assert summary["reward_source"] == "joints" and summary["architecture"] == "AT-Net"
     assert summary["episodes"] == 1 and summary["frames"] == 4 * STEPS
     assert [e["frames"] for e in summary["evaluations"]] == [2 * STEPS, 4 * STEPS]
-    assert all(len(e) == 5 for e in summary["evaluations"])
+    assert all(len(e) == 6 for e in summary["evaluations"])
+    assert all(e["selection_score"] == e["mean_return"] for e in summary["evaluations"])
     assert summary["mean_return"] < 0 and summary["mean_joint_distance"] >= 0
     assert "used: source frames 0-12" in summary["expert_frames"]
     # utd 0.5 from the first batch on (init_random_frames = one batch): STEPS / 2 per batch
@@ -222,6 +223,27 @@ def test_refresh_runs_and_a_resumed_run_refreshes_as_an_uninterrupted_one(shared
     assert (resumed_stored == stored).all()
     for key, value in refresh["net"].items():
         assert torch.equal(resumed["refresh"]["net"][key], value), key
+
+
+def test_selection_cameras_score_the_evaluations_and_choose_the_kept_actor(shared, tmp_path):
+    run_recipe(*tiny(shared, tmp_path, "run.name=sel", "eval.select_cameras=[third_person_3]",
+                     f"eval.every_frames={STEPS}"))
+    summary = json.loads((tmp_path / "sel" / "eval.json").read_text())
+    evaluations = summary["evaluations"]
+    assert [e["frames"] for e in evaluations] == [STEPS * k for k in range(1, 5)]
+    for e in evaluations:
+        assert e["selection_score"] == pytest.approx(
+            (e["mean_return"] + e["mean_return_third_person_3"]) / 2)
+        assert e["mean_return_third_person_3"] != e["mean_return"]
+    best = max(evaluations, key=lambda e: e["selection_score"])
+    assert summary["actor"] == f"best (evaluation score at {best['frames']} frames)"
+    state = load_training_state(tmp_path / "sel" / "checkpoint.pt")
+    assert state["best_actor"]["score"] == best["selection_score"]
+    assert len(summary["view_returns"]["third_person_3"]) == summary["episodes"]
+    with open(tmp_path / "sel" / "evaluations.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["mean_return_third_person_3"]) for r in rows] == pytest.approx(
+        [e["mean_return_third_person_3"] for e in evaluations])
 
 
 def test_two_env_workers(shared, tmp_path):
@@ -398,6 +420,24 @@ def test_reward_cameras_must_be_other_seen_cameras_of_a_recorded_expert(tmp_path
         checked(tmp_path, f"reward.cameras={cameras}", *extra)
 
 
+@pytest.mark.parametrize(("cameras", "extra", "message"), [
+    ("[third_person_0]", [], r"eval.select_cameras=\['third_person_0'\]: expected distinct seen "
+                             r"cameras other than env.policy_camera"),
+    ("[unseen_0]", [], r"not one: \['unseen_0'\]"),
+    ("[third_person_3,third_person_3]", [], "one is repeated"),
+    ("[third_person_3]", ["reward.source=state"], "needs reward.source=embedding"),
+    ("[third_person_3]", ["env.layout=random", "expert.video=mine.mp4"],
+     "use eval.select_cameras=\[\] or expert.video=null"),
+    ("[third_person_3,third_person_6]", ["reward.cameras=[third_person_6]"],
+     r"\['third_person_6'\] already in reward.cameras"),
+    ("[third_person_3]", ["refresh.every_frames=100"], "use eval.select_cameras=\[\] with "
+                                                       "refresh.every_frames"),
+])
+def test_selection_cameras_are_checked_before_anything_runs(tmp_path, cameras, extra, message):
+    with pytest.raises(ConfigError, match=message):
+        checked(tmp_path, f"eval.select_cameras={cameras}", *extra)
+
+
 @pytest.mark.parametrize(("extra", "message"), [
     (["refresh.every_frames=0"], "positive integer"),
     (["refresh.every_frames=-5"], "positive integer"),
@@ -422,6 +462,8 @@ def test_a_refresh_interval_that_is_not_a_number_is_named(tmp_path):
 @pytest.mark.parametrize(("option", "message"), [
     ("reward.cameras=[third_person_3]", "reward camera .reward.cameras. 'third_person_3'"),
     ("refresh.every_frames=100", "refresh camera .refresh.camera. 'first_person'"),
+    ("eval.select_cameras=[third_person_6]",
+     "selection camera .eval.select_cameras. 'third_person_6'"),
 ])
 def test_embedding_trained_without_a_camera_the_run_needs(tmp_path, option, message):
     path = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
@@ -430,11 +472,11 @@ def test_embedding_trained_without_a_camera_the_run_needs(tmp_path, option, mess
         checked(tmp_path, f"embedding.checkpoints.atnet={path}", option)
 
 
-def test_the_expert_is_recorded_from_every_reward_camera(tmp_path):
-    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, "reward.cameras=[third_person_3]"),
-                      schema=DDPGConfig)
+def test_the_expert_is_recorded_from_every_reward_and_selection_camera(tmp_path):
+    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, "reward.cameras=[third_person_3]",
+                                   "eval.select_cameras=[third_person_9]"), schema=DDPGConfig)
     expert = ensure_expert(cfg, set(), None)
-    assert list(expert.views) == ["third_person_3"]
+    assert list(expert.views) == ["third_person_3", "third_person_9"]
     view = expert.views["third_person_3"]
     assert view.shape == expert.frames.shape and not np.array_equal(view, expert.frames)
     other = load_config(CONFIG, tiny(tmp_path, tmp_path, "env.policy_camera=third_person_3"),

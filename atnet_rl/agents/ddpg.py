@@ -31,7 +31,8 @@ from atnet_rl.agents.training_state import load_training_state, save_training_st
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 LOSS_KINDS = ("ddpg", "td3")
-EVALUATION_KEYS = ("mean_return", "mean_beads_in_target", "success_rate", "mean_joint_distance")
+EVALUATION_KEYS = ("mean_return", "mean_beads_in_target", "success_rate", "mean_joint_distance",
+                   "selection_score")
 
 
 def forced_per_update(frames_per_batch: int, updates_per_batch: int) -> int:
@@ -175,7 +176,9 @@ class Learner:
 
 @dataclass
 class BestActor:
-    """The actor weights with the highest evaluation return so far (``None`` before any).
+    """The actor weights with the highest evaluation score so far (``None`` before any): the
+    recipe offers each evaluation's ``selection_score``, its mean return unless
+    ``eval.select_cameras`` adds other views (:mod:`atnet_rl.agents.selection`).
 
     ``reward_version``: the refresh count of the reward its score was measured with (the
     recipe scores it again after a refresh changed the reward)."""
@@ -227,9 +230,12 @@ class Progress:
         return rows
 
     def add_evaluation(self, summary: dict[str, Any]) -> dict[str, float]:
-        """Keeps an evaluation (:meth:`EvaluationResult.summary`) at the current frame count;
-        returns its numbers as ``eval_*`` metrics."""
+        """Keeps an evaluation (:meth:`EvaluationResult.summary`) at the current frame count, each
+        other camera's mean return as ``mean_return_<camera>``; returns its numbers as
+        ``eval_*`` metrics."""
         row = {key: summary[key] for key in EVALUATION_KEYS}
+        row.update({f"mean_return_{name}": value
+                    for name, value in summary.get("mean_view_returns", {}).items()})
         self.evaluations.append({"frames": self.frames, **row})
         return {f"eval_{k}": v for k, v in row.items()}
 

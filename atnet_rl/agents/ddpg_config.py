@@ -195,6 +195,7 @@ class EvalConfig:
     episodes: int = MISSING
     every_frames: int = MISSING
     keep_best: bool = MISSING
+    select_cameras: list[str] = MISSING
     final_episodes: int = MISSING
     success_threshold: float = MISSING
     video_fps: float = MISSING

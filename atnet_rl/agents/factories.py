@@ -31,6 +31,7 @@ from atnet_rl.agents.imitation_env import (
 )
 from atnet_rl.agents.refresh import EmbeddingRefresh
 from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, alignment_target
+from atnet_rl.agents.selection import ViewReturn
 from atnet_rl.data import open_split
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.replay import make_replay_buffer
@@ -99,8 +100,19 @@ def make_envs(
             for i in range(collectors)
         ]
     eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target,
-                             reward_net=reward_net, **common)
+                             reward_net=reward_net, extra_cameras=tuple(cfg.eval.select_cameras),
+                             **common)
     return Envs(net, train_env, eval_env, reward_net)
+
+
+def make_selection(cfg: DictConfig, envs: Envs, expert: ExpertVideo) -> dict[str, ViewReturn]:
+    """The evaluation's return from each of ``eval.select_cameras`` (the eval env renders them),
+    with the state's network and the env's reward rule; empty when there are none."""
+    r = cfg.reward
+    return {camera: ViewReturn(ATNetEmbedding(envs.net), expert.views[camera],
+                               view_keys(camera)[0], scale=r.scale, window=r.window,
+                               normalize=r.normalize)
+            for camera in cfg.eval.select_cameras}
 
 
 def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path | None,

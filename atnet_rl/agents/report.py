@@ -3,7 +3,7 @@
 - ``eval.json``: the final evaluation (:meth:`EvaluationResult.summary`) plus the run's facts and
   every evaluation during training.
 - ``evaluations.csv`` and ``eval_curve.png``: success rate and mean beads in the target of each
-  evaluation during training, against frames.
+  evaluation during training, against frames (the csv: every number of each evaluation).
 - ``reward_curve.png``: the paper's Fig. 5 (accumulated reward per training episode).
 - ``throughput.json``: env frames per second (collection alone, and with learning) and the wall
   time of the collectors' start, collection, learning, evaluation and refreshes.
@@ -24,7 +24,7 @@ from atnet_rl.agents.policy_evaluation import write_side_by_side_video
 from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.files import atomic_open, write_json
 
-EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)
+EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)  # then each selection camera's mean return
 
 
 def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
@@ -63,7 +63,9 @@ def write_run_outputs(
     outputs["checkpoint"] = run_dir / "checkpoint.pt"
     if progress.evaluations:
         with atomic_open(run_dir / "evaluations.csv", newline="") as file:
-            writer = csv.DictWriter(file, EVALUATION_COLUMNS, extrasaction="ignore")
+            views = dict.fromkeys(k for e in progress.evaluations for k in e
+                                  if k not in EVALUATION_COLUMNS)
+            writer = csv.DictWriter(file, [*EVALUATION_COLUMNS, *views])
             writer.writeheader()
             writer.writerows(progress.evaluations)
         outputs["evaluations"] = run_dir / "evaluations.csv"

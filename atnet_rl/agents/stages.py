@@ -80,8 +80,9 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
             f"expected one of {envs.SEEN_CAMERAS} (the paper's expert is seen in training)"
         )
-    check_reward_cameras(list(cfg.reward.cameras), cfg.env.policy_camera, cfg.reward.source,
-                         cfg.expert.video is not None)
+    check_view_cameras(list(cfg.reward.cameras), "reward.cameras", cfg.env.policy_camera,
+                       cfg.reward.source, cfg.expert.video is not None)
+    check_select_cameras(cfg)
     check_refresh(cfg)
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
@@ -115,6 +116,9 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             check_cameras(checkpoint, cfg.env.policy_camera, str(path))
             for camera in cfg.reward.cameras:
                 check_cameras(checkpoint, camera, str(path), role="reward camera (reward.cameras)")
+            for camera in cfg.eval.select_cameras:
+                check_cameras(checkpoint, camera, str(path),
+                              role="selection camera (eval.select_cameras)")
             if cfg.refresh.every_frames is not None:
                 check_cameras(checkpoint, cfg.refresh.camera, str(path),
                               role="refresh camera (refresh.camera)")
@@ -242,10 +246,11 @@ def check_refresh(cfg: DictConfig) -> None:
         raise ConfigError(f"refresh.lr must be positive, got {r.lr}")
 
 
-def check_reward_cameras(cameras: list[str], policy_camera: str, source: str,
-                         user_video: bool) -> None:
-    """Raises :class:`ConfigError` unless ``reward.cameras`` names distinct seen cameras other
-    than the policy camera, for the embedding reward with an expert recorded here."""
+def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source: str,
+                       user_video: bool) -> None:
+    """Raises :class:`ConfigError` unless config key ``key`` (``reward.cameras``,
+    ``eval.select_cameras``) names distinct seen cameras other than the policy camera, for the
+    embedding reward with an expert recorded here."""
     import envs
 
     if not cameras:
@@ -253,25 +258,42 @@ def check_reward_cameras(cameras: list[str], policy_camera: str, source: str,
     wrong = [c for c in cameras if c not in envs.SEEN_CAMERAS or c == policy_camera]
     if wrong or len(set(cameras)) != len(cameras):
         raise ConfigError(
-            f"reward.cameras={cameras}: expected distinct seen cameras other than "
+            f"{key}={cameras}: expected distinct seen cameras other than "
             f"env.policy_camera={policy_camera} (one of {envs.SEEN_CAMERAS})"
             + (f"; not one: {wrong}" if wrong else "; one is repeated")
         )
     if source != "embedding":
-        raise ConfigError(f"reward.cameras compares embeddings: it needs reward.source=embedding,"
-                          f" got {source}")
+        raise ConfigError(f"{key} compares embeddings: it needs reward.source=embedding, got "
+                          f"{source}")
     if user_video:
         raise ConfigError(
-            "reward.cameras compares the agent with the expert seen from other cameras, which a "
-            "user's expert.video does not have; use reward.cameras=[] or expert.video=null"
+            f"{key} compares the agent with the expert seen from other cameras, which a user's "
+            f"expert.video does not have; use {key}=[] or expert.video=null"
         )
+
+
+def check_select_cameras(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` for ``eval.select_cameras`` that cannot score evaluations."""
+    cameras = list(cfg.eval.select_cameras)
+    check_view_cameras(cameras, "eval.select_cameras", cfg.env.policy_camera, cfg.reward.source,
+                       cfg.expert.video is not None)
+    if not cameras:
+        return
+    shared = sorted(set(cameras) & set(cfg.reward.cameras))
+    if shared:
+        raise ConfigError(f"eval.select_cameras={cameras}: {shared} already in reward.cameras "
+                          "(the evaluation return sees them)")
+    if cfg.refresh.every_frames is not None:
+        raise ConfigError("eval.select_cameras scores with the start embedding, which a refresh "
+                          "changes for the reward: use eval.select_cameras=[] with "
+                          "refresh.every_frames")
 
 
 def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
                   user_video: ExpertVideo | None) -> ExpertVideo:
     """The expert video: the user's, or one recorded from the policy camera with a seed that
-    none of ``demo_seeds`` (the embeddings' training demos) is, and from each reward camera
-    (``ExpertVideo.views``)."""
+    none of ``demo_seeds`` (the embeddings' training demos) is, and from each reward camera and
+    selection camera (``ExpertVideo.views``)."""
     if user_video is not None:
         return user_video
     seed = cfg.expert.seed
@@ -283,7 +305,8 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
     expert = _expert_from(cfg, cfg.env.policy_camera)
     # The same episode from each reward camera: the seed fixes the scene, the start pose and the
     # scripted expert's jitter, and rendering does not touch the physics.
-    expert.views = {c: _expert_from(cfg, c).frames for c in cfg.reward.cameras}
+    expert.views = {c: _expert_from(cfg, c).frames
+                    for c in (*cfg.reward.cameras, *cfg.eval.select_cameras)}
     return expert
 
 

@@ -158,8 +158,12 @@ logger:
 eval:
   episodes: 10              # deterministic episodes of each evaluation during training (same start poses)
   every_frames: 2000        # evaluate every so many frames (0: only at the end)
-  keep_best: true           # the final evaluation uses the actor with the best evaluation return so far
+  keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at)
+  select_cameras: []        # beyond the paper: other seen cameras that also score each evaluation for keep_best;
+                            # the score is the mean of the returns from the policy camera and from each of these
+                            # (same embedding and reward rule, the expert recorded from each). The eval env alone
+                            # renders them: training, reward and state are unchanged. Needs a recorded expert
   final_episodes: 10        # deterministic episodes of the final evaluation, from other start poses
   success_threshold: 0.7    # bead fraction for an episode to count as a successful pour
   video_fps: 20             # frame rate of the side-by-side video
