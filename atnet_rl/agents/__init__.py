@@ -6,6 +6,8 @@
   state) and the expert's trajectory of it.
 - :mod:`~atnet_rl.agents.refresh`: the reward's embedding trained on the agent's rollouts during
   RL, the expert re-embedded and the buffer's rewards recomputed (beyond the paper).
+- :mod:`~atnet_rl.agents.selection`: the evaluation's return seen from other cameras, which
+  actor the recipe keeps (``eval.select_cameras``, beyond the paper).
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
 - :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the best actor and
   the checkpoint.
@@ -66,6 +68,7 @@ from atnet_rl.agents.reward_sources import (
     alignment_target,
     check_reward_source,
 )
+from atnet_rl.agents.selection import ViewReturn, selection_score
 from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 
@@ -87,6 +90,7 @@ __all__ = [
     "ShortExpertVideoWarning",
     "StageTimer",
     "TrainingCheckpoint",
+    "ViewReturn",
     "alignment_target",
     "check_address_answers",
     "check_backend",
@@ -107,6 +111,7 @@ __all__ = [
     "read_video_frames",
     "record_expert_demo",
     "save_training_state",
+    "selection_score",
     "state_keys",
     "strip_for_buffer",
     "write_side_by_side_video",
