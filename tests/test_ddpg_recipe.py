@@ -427,10 +427,10 @@ def test_reward_cameras_must_be_other_seen_cameras_of_a_recorded_expert(tmp_path
     ("[third_person_3,third_person_3]", [], "one is repeated"),
     ("[third_person_3]", ["reward.source=state"], "needs reward.source=embedding"),
     ("[third_person_3]", ["env.layout=random", "expert.video=mine.mp4"],
-     "use eval.select_cameras=\[\] or expert.video=null"),
+     r"use eval.select_cameras=\[\] or expert.video=null"),
     ("[third_person_3,third_person_6]", ["reward.cameras=[third_person_6]"],
      r"\['third_person_6'\] already in reward.cameras"),
-    ("[third_person_3]", ["refresh.every_frames=100"], "use eval.select_cameras=\[\] with "
+    ("[third_person_3]", ["refresh.every_frames=100"], r"use eval.select_cameras=\[\] with "
                                                        "refresh.every_frames"),
 ])
 def test_selection_cameras_are_checked_before_anything_runs(tmp_path, cameras, extra, message):
