@@ -421,8 +421,8 @@ def test_reward_cameras_must_be_other_seen_cameras_of_a_recorded_expert(tmp_path
 
 
 @pytest.mark.parametrize(("cameras", "extra", "message"), [
-    ("[third_person_0]", [], r"eval.select_cameras=\['third_person_0'\]: expected distinct seen "
-                             r"cameras other than env.policy_camera"),
+    ("[third_person_0]", [], r"eval.select_cameras=\['third_person_0'\]: expected distinct "
+                             r"cameras other than env.policy_camera.*'first_person'"),
     ("[unseen_0]", [], r"not one: \['unseen_0'\]"),
     ("[third_person_3,third_person_3]", [], "one is repeated"),
     ("[third_person_3]", ["reward.source=state"], "needs reward.source=embedding"),
@@ -474,9 +474,11 @@ def test_embedding_trained_without_a_camera_the_run_needs(tmp_path, option, mess
 
 def test_the_expert_is_recorded_from_every_reward_and_selection_camera(tmp_path):
     cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, "reward.cameras=[third_person_3]",
-                                   "eval.select_cameras=[third_person_9]"), schema=DDPGConfig)
+                                   "eval.select_cameras=[third_person_9,first_person]"),
+                      schema=DDPGConfig)
+    check_inputs(cfg, ["atnet"])
     expert = ensure_expert(cfg, set(), None)
-    assert list(expert.views) == ["third_person_3", "third_person_9"]
+    assert list(expert.views) == ["third_person_3", "third_person_9", "first_person"]
     view = expert.views["third_person_3"]
     assert view.shape == expert.frames.shape and not np.array_equal(view, expert.frames)
     other = load_config(CONFIG, tiny(tmp_path, tmp_path, "env.policy_camera=third_person_3"),

@@ -247,19 +247,21 @@ def check_refresh(cfg: DictConfig) -> None:
 
 
 def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source: str,
-                       user_video: bool) -> None:
+                       user_video: bool, allowed: tuple[str, ...] | None = None) -> None:
     """Raises :class:`ConfigError` unless config key ``key`` (``reward.cameras``,
-    ``eval.select_cameras``) names distinct seen cameras other than the policy camera, for the
-    embedding reward with an expert recorded here."""
+    ``eval.select_cameras``) names distinct cameras of ``allowed`` (the seen third-person ones
+    by default) other than the policy camera, for the embedding reward with an expert recorded
+    here."""
     import envs
 
     if not cameras:
         return
-    wrong = [c for c in cameras if c not in envs.SEEN_CAMERAS or c == policy_camera]
+    allowed = envs.SEEN_CAMERAS if allowed is None else allowed
+    wrong = [c for c in cameras if c not in allowed or c == policy_camera]
     if wrong or len(set(cameras)) != len(cameras):
         raise ConfigError(
-            f"{key}={cameras}: expected distinct seen cameras other than "
-            f"env.policy_camera={policy_camera} (one of {envs.SEEN_CAMERAS})"
+            f"{key}={cameras}: expected distinct cameras other than "
+            f"env.policy_camera={policy_camera} (one of {list(allowed)})"
             + (f"; not one: {wrong}" if wrong else "; one is repeated")
         )
     if source != "embedding":
@@ -275,8 +277,11 @@ def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source:
 def check_select_cameras(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for ``eval.select_cameras`` that cannot score evaluations."""
     cameras = list(cfg.eval.select_cameras)
+    import envs
+
+    # the first-person camera too: every demo pairs it with a seen one, so the embedding knows it
     check_view_cameras(cameras, "eval.select_cameras", cfg.env.policy_camera, cfg.reward.source,
-                       cfg.expert.video is not None)
+                       cfg.expert.video is not None, (*envs.SEEN_CAMERAS, *envs.FIRST_PERSON))
     if not cameras:
         return
     shared = sorted(set(cameras) & set(cfg.reward.cameras))

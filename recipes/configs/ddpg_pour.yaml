@@ -160,7 +160,7 @@ eval:
   every_frames: 2000        # evaluate every so many frames (0: only at the end)
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at)
-  select_cameras: []        # beyond the paper: other seen cameras that also score each evaluation for keep_best;
+  select_cameras: []        # beyond the paper: other seen cameras (or first_person) that also score each evaluation for keep_best;
                             # the score is the mean of the returns from the policy camera and from each of these
                             # (same embedding and reward rule, the expert recorded from each). The eval env alone
                             # renders them: training, reward and state are unchanged. Needs a recorded expert
