@@ -71,8 +71,8 @@ def test_selection_score_is_the_mean_over_cameras():
 
 
 def test_in_the_pour_env_a_view_of_the_policy_camera_returns_the_envs_reward(embedding):
-    """Seen from the policy camera itself, the view's return is the env's; rendering the other
-    camera changes neither the returns nor the beads."""
+    """Seen from the policy camera itself, the view's return is the env's; rendering two seen
+    cameras more changes neither the returns nor the beads of these episodes."""
     world = envs.PourEnv(image_size=32, num_beads=4)
     try:
         frames = []

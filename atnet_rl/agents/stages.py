@@ -276,9 +276,9 @@ def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source:
 
 def check_select_cameras(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for ``eval.select_cameras`` that cannot score evaluations."""
-    cameras = list(cfg.eval.select_cameras)
     import envs
 
+    cameras = list(cfg.eval.select_cameras)
     # the first-person camera too: every demo pairs it with a seen one, so the embedding knows it
     check_view_cameras(cameras, "eval.select_cameras", cfg.env.policy_camera, cfg.reward.source,
                        cfg.expert.video is not None, (*envs.SEEN_CAMERAS, *envs.FIRST_PERSON))
