@@ -159,6 +159,7 @@ class EmbeddingTrainer:
             train_data, sequences_per_batch=cfg.data.sequences_per_batch,
             steps_per_sequence=cfg.data.steps_per_sequence, augment=cfg.data.augment,
             seed=seed + self.distributed.rank, window=cfg.data.window,
+            align_successes=cfg.data.align_successes,
         )
         self.checkpoint: dict[str, Any] | None = None
         last = self.run_dir / LAST

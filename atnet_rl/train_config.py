@@ -41,6 +41,7 @@ class DataConfig:
     steps_per_sequence: int = MISSING
     window: int = MISSING
     augment: bool = MISSING
+    align_successes: bool = MISSING
     max_length_diff: int = MISSING
     cache_bytes: int = MISSING
 

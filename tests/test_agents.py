@@ -328,6 +328,37 @@ def test_exploration_anneals_from_sigma_to_sigma_end():
     assert noise.sigma.item() == pytest.approx(0.25)  # sigma_end / sigma, times the std 0.4
 
 
+@pytest.mark.parametrize("dt", [0.01, 1.0])
+def test_ou_noise_follows_its_time_step(dt):
+    """The OU increments of a zero-mean-reverting process: the first step after a reset is
+    ``sigma sqrt(dt) z``, the second ``(1 - theta dt) x_1 + sigma sqrt(dt) z'``."""
+    spec = Bounded(-10.0, 10.0, shape=(2,))
+    actor = make_actor(3, spec, hidden_sizes=(4,))
+    policy = make_exploration_policy(actor, spec, kind="ou", sigma=0.3, sigma_end=0.3,
+                                     theta=0.15, dt=dt)
+    td = TensorDict(observation=torch.zeros(1, 3), is_init=torch.ones(1, 1, dtype=torch.bool),
+                    batch_size=[1])
+    with torch.no_grad():
+        clean = actor(td.clone())["action"]
+        torch.manual_seed(3)
+        first = policy(td.clone())
+        td2 = first.clone().set("is_init", torch.zeros(1, 1, dtype=torch.bool))
+        second = policy(td2)
+    torch.manual_seed(3)
+    z1 = torch.randn(1, 2)
+    z2 = torch.randn(1, 2)
+    x1 = 0.3 * dt**0.5 * z1
+    x2 = (1 - 0.15 * dt) * x1 + 0.3 * dt**0.5 * z2
+    assert torch.allclose(first["action"] - clean, x1, atol=1e-6)
+    assert torch.allclose(second["action"] - clean, x2, atol=1e-6)
+
+
+def test_ou_time_step_must_be_positive():
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    with pytest.raises(ValueError, match="the OU time step dt must be > 0, got 0.0"):
+        make_exploration_policy(make_actor(3, spec, hidden_sizes=(4,)), spec, dt=0.0)
+
+
 def random_transitions(n: int, obs: int = 3, act: int = 2) -> TensorDict:
     return TensorDict({
         "observation": torch.randn(n, obs), "action": torch.rand(n, act) * 2 - 1,

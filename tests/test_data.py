@@ -487,6 +487,47 @@ def test_sampler_rejects_impossible_settings(three_view_dataset):
         TimeContrastiveSampler(three_view_dataset, sequences_per_batch=1, steps_per_sequence=21)
 
 
+@pytest.fixture(scope="module")
+def outcome_dataset(tmp_path_factory) -> MultiViewVideos:
+    root = tmp_path_factory.mktemp("outcomes")
+    for i, (length, success) in enumerate(((20, True), (24, False), (22, True), (26, None))):
+        views = [smooth_video(length, phase=float(i + 3 * k)) for k in range(2)]
+        meta = {"seed": i} if success is None else {"seed": i, "success": success}
+        write_demo(root / "train" / f"seq{i}", views, contact_labels(length), meta)
+    return MultiViewVideos(root, split="train", image_size=32)
+
+
+def test_aligned_sampler_shares_steps_and_labels_of_successes(outcome_dataset):
+    ds = outcome_dataset
+    k = 5
+    sampler = TimeContrastiveSampler(ds, 4, k, augment=False, seed=2, align_successes=True)
+    assert sampler.successful.tolist() == [True, False, True, False]
+    for step in range(6):
+        batch = sampler.batch(step)
+        sequence, time, labels = batch["sequence"], batch["time"], batch["labels"]
+        steps = time[:k]
+        assert len(set(steps.tolist())) == k and int(steps.max()) < 20  # the shortest sequence
+        for j in range(len(labels)):
+            assert int(time[j]) == int(steps[j % k])
+            if int(sequence[j]) in (0, 2):
+                assert int(labels[j]) == j % k
+            else:
+                assert int(labels[j]) == j + k
+        # Pairs share a label exactly when both are successful and at the same step.
+        same = labels[:, None] == labels[None, :]
+        success = sampler.successful[sequence]
+        expected = (time[:, None] == time[None, :]) & success[:, None] & success[None, :]
+        assert torch.equal(same, expected | torch.eye(len(labels), dtype=torch.bool))
+    plain = TimeContrastiveSampler(ds, 4, k, augment=False, seed=2)
+    assert torch.equal(plain.batch(0)["labels"], torch.arange(4 * k))
+
+
+def test_aligned_sampler_needs_two_successes(three_view_dataset):
+    with pytest.raises(ValueError, match=r'at least two sequences whose meta.json has "success": '
+                                         r"true, got 0 of 3"):
+        TimeContrastiveSampler(three_view_dataset, 2, 4, align_successes=True)
+
+
 def test_augmented_batch_stays_in_range_and_differs(three_view_dataset):
     batch = TimeContrastiveSampler(three_view_dataset, 2, 8, augment=True, seed=1).batch(0)
     plain = TimeContrastiveSampler(three_view_dataset, 2, 8, augment=False, seed=1).batch(0)

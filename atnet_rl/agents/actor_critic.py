@@ -107,6 +107,7 @@ def make_exploration_policy(
     sigma_end: float = 0.05,
     annealing_frames: int = 10_000,
     theta: float = 0.15,
+    dt: float = 0.01,
 ) -> TensorDictSequential:
     """``actor`` followed by its exploration noise; ``policy[-1].step(frames)`` anneals it.
 
@@ -121,9 +122,16 @@ def make_exploration_policy(
         annealing_frames (int): frames over which the noise goes from ``sigma`` to
             ``sigma_end``.
         theta (float): OU mean-reversion rate.
+        dt (float): OU time step: ``x += theta (0 - x) dt + sigma sqrt(dt) N(0, 1)`` each env
+            step. TorchRL's (and OpenAI Baselines') 0.01 makes it a slow random walk from 0 at
+            each reset (std ``sigma sqrt(0.01 t)`` after t steps: 0.19 at step 40 for sigma
+            0.3); 1 is the per-step process of the DDPG paper's constants (stationary std
+            ``sigma / sqrt(2 theta)``, correlated over about ``1 / theta`` steps).
     """
     if kind not in EXPLORATION_KINDS:
         raise ValueError(f"exploration kind must be one of {EXPLORATION_KINDS}, got {kind!r}")
+    if not dt > 0:
+        raise ValueError(f"the OU time step dt must be > 0, got {dt}")
     if not 0 < sigma_end <= sigma:
         raise ValueError(f"need 0 < sigma_end <= sigma, got sigma={sigma}, sigma_end={sigma_end}")
     if kind == "ou":
@@ -134,6 +142,7 @@ def make_exploration_policy(
             annealing_num_steps=annealing_frames,
             sigma=sigma,
             theta=theta,
+            dt=dt,
             safe=True,
         )
     else:

@@ -154,6 +154,7 @@ class ExplorationConfig:
     sigma_end: float = MISSING
     annealing_frames: int = MISSING
     theta: float = MISSING
+    dt: float = MISSING
 
 
 @dataclass

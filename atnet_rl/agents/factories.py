@@ -161,7 +161,7 @@ def make_agent(
     x = cfg.exploration
     policy = make_exploration_policy(
         actor, action_spec, kind=x.kind, sigma=x.sigma, sigma_end=x.sigma_end,
-        annealing_frames=x.annealing_frames, theta=x.theta)
+        annealing_frames=x.annealing_frames, theta=x.theta, dt=x.dt)
     learner = Learner(
         actor, critic, action_spec, kind=cfg.loss.kind, policy_noise=cfg.loss.policy_noise,
         noise_clip=cfg.loss.noise_clip, policy_delay=cfg.loss.policy_delay,

@@ -10,6 +10,17 @@ per pair an anchor view at random and a positive view drawn from the other views
 ``0 .. N-1`` (N = S*K), so they are unique across the whole batch. With ``augment`` each of the
 2N images is augmented on its own (:class:`atnet_rl.data.augment.TCNAugmentation`).
 
+``align_successes`` (ours, beyond the paper) changes two things: the K steps are the same in
+every sequence of the batch, and the pairs of the sequences whose ``meta.json`` says
+``"success": true`` share one label per time step. The N-pair loss then pulls the successful
+demos' frames at step t together, whatever differs between them (start pose, the path of the
+arm), and pushes every other sequence's frame at the same step away from them. What the
+successful demos have in common at a step is how far the task has got (the tilt over the target,
+where the beads are), so the embedding learns that rather than which demo it is watching; and
+the failed and agent videos' frames at the same instant are the hard negatives that make it tell
+a pour from a near-pour. It needs demos that pour on the same schedule (the expert's script does,
+within a few steps) and an outcome per video, a weak label the user gives or the simulator knows.
+
 Examples:
     >>> ds = MultiViewVideos("runs/demos", split="train")  # doctest: +SKIP
     >>> batch = next(iter(TimeContrastiveSampler(ds, 2, 16)))  # doctest: +SKIP
@@ -51,6 +62,9 @@ class TimeContrastiveSampler:
         seed: seeds every random choice (sequences, window, times, views, augmentation).
         window: TCN draws the K steps from a window of this many consecutive frames (580).
         augmentation: the augmentation to use when ``augment``; TCN's defaults if None.
+        align_successes: the same K steps in every sequence, one label per step for the
+            successful sequences (see the module docstring); at least two sequences must be
+            successful.
 
     Yields:
         dicts with ``anchor`` and ``positive`` float ``[N, 3, S, S]`` in [0, 1], ``labels``
@@ -71,6 +85,7 @@ class TimeContrastiveSampler:
         seed: int = 0,
         window: int = 580,
         augmentation: TCNAugmentation | None = None,
+        align_successes: bool = False,
     ):
         if not 1 <= sequences_per_batch <= len(dataset):
             raise ValueError(
@@ -89,6 +104,14 @@ class TimeContrastiveSampler:
                     f"sequence {dataset.names[i]!r} has {dataset.length(i)} frames, fewer than "
                     f"steps_per_sequence={steps_per_sequence}"
                 )
+        self.successful = torch.tensor(
+            [bool(dataset.meta(i).get("success", False)) for i in range(len(dataset))])
+        if align_successes and int(self.successful.sum()) < 2:
+            raise ValueError(
+                f"align_successes needs at least two sequences whose meta.json has \"success\": "
+                f"true, got {int(self.successful.sum())} of {len(dataset)}"
+            )
+        self.align_successes = align_successes
         self.dataset = dataset
         self.sequences_per_batch = sequences_per_batch
         self.steps_per_sequence = steps_per_sequence
@@ -121,6 +144,10 @@ class TimeContrastiveSampler:
         g = self.generator(step)
         ds, k = self.dataset, self.steps_per_sequence
         chosen = torch.randperm(len(ds), generator=g)[: self.sequences_per_batch].tolist()
+        shared_t = None
+        if self.align_successes:
+            shortest = min(ds.length(index) for index in chosen)
+            shared_t = torch.randperm(shortest, generator=g)[:k]
         anchors, positives, sequences, times, anchor_views, positive_views = [], [], [], [], [], []
         for index in chosen:
             views = ds.views(index)  # decodes first, so the length below is exact
@@ -130,9 +157,13 @@ class TimeContrastiveSampler:
                     f"sequence {ds.names[index]!r} has {length} decoded frames, fewer than "
                     f"steps_per_sequence={k}"
                 )
-            span = min(self.window, length)
-            start = int(torch.randint(length - span + 1, (1,), generator=g))
-            t = start + torch.randperm(span, generator=g)[:k]
+            if shared_t is None:
+                span = min(self.window, length)
+                start = int(torch.randint(length - span + 1, (1,), generator=g))
+                t = start + torch.randperm(span, generator=g)[:k]
+            else:
+                # The decoded length can fall short of the counted one the steps were drawn from.
+                t = shared_t.clamp(max=length - 1)
             num_views = len(views)
             a = torch.randint(num_views, (k,), generator=g)
             p = (a + 1 + torch.randint(num_views - 1, (k,), generator=g)) % num_views
@@ -147,10 +178,18 @@ class TimeContrastiveSampler:
         if self.augment:
             both = self.augmentation(torch.cat([anchor, positive]), g)
             anchor, positive = both[: len(anchor)], both[len(anchor) :]
+        labels = torch.arange(self.batch_size)
+        if self.align_successes:
+            sequence = torch.cat(sequences)
+            successful = self.successful[sequence]
+            # A successful pair's label is its step's position in the shared K (0..K-1); the
+            # others keep their unique labels, all >= K.
+            step_of_pair = torch.arange(self.batch_size) % k
+            labels = torch.where(successful, step_of_pair, labels + k)
         return {
             "anchor": anchor,
             "positive": positive,
-            "labels": torch.arange(self.batch_size),
+            "labels": labels,
             "sequence": torch.cat(sequences),
             "time": torch.cat(times),
             "anchor_view": torch.cat(anchor_views),

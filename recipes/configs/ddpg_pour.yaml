@@ -124,6 +124,8 @@ exploration:
   sigma_end: 0.05           # noise scale once annealed
   annealing_frames: 10000   # frames to anneal over
   theta: 0.15               # OU mean reversion
+  dt: 0.01                  # OU time step per env step (TorchRL's default: a slow random walk from 0 at each
+                            # reset); 1.0: the per-step process, stationary std sigma / sqrt(2 theta)
 
 collector:
   backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,

@@ -26,6 +26,9 @@ data:
   augment: false            # TCN augmentation (zoom, brightness, saturation) per image; off for
                             # the CPU budget: measured, with it the small net stays at the chance
                             # loss ln(32) for the first hundreds of steps (preset=paper: on)
+  align_successes: false    # ours, beyond the paper: the same K steps in every sequence of a batch,
+                            # and the demos whose meta.json says "success": true share one label
+                            # per step (atnet_rl.data.TimeContrastiveSampler)
   max_length_diff: 100      # drop sequences whose views differ by more frames than this
   cache_bytes: 1073741824   # decoded frames kept in memory per split (bytes)
 
