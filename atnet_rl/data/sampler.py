@@ -104,8 +104,11 @@ class TimeContrastiveSampler:
                     f"sequence {dataset.names[i]!r} has {dataset.length(i)} frames, fewer than "
                     f"steps_per_sequence={steps_per_sequence}"
                 )
-        self.successful = torch.tensor(
-            [bool(dataset.meta(i).get("success", False)) for i in range(len(dataset))])
+        # Only read when asked: other pools of sequences (the refresh's episodes) have no meta.
+        self.successful = (
+            torch.tensor([bool(dataset.meta(i).get("success", False))
+                          for i in range(len(dataset))])
+            if align_successes else torch.zeros(len(dataset), dtype=torch.bool))
         if align_successes and int(self.successful.sum()) < 2:
             raise ValueError(
                 f"align_successes needs at least two sequences whose meta.json has \"success\": "
