@@ -120,6 +120,12 @@ def test_training_reduces_the_loss(dataset, tmp_path):
     assert result.iterations_per_second > 0 and result.peak_memory_mib > 0
 
 
+def test_align_successes_reaches_the_sampler(dataset, tmp_path):
+    """The config key is the sampler's: these demos record no outcome, so it refuses them."""
+    with pytest.raises(ValueError, match=r'"success": true, got 0 of 4'):
+        train_embedding(tiny_config(dataset, tmp_path, "data.align_successes=true"))
+
+
 def test_run_directory_holds_config_metrics_and_checkpoints(trained):
     result, losses, _ = trained
     run = result.run_dir

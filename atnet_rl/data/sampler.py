@@ -14,12 +14,13 @@ per pair an anchor view at random and a positive view drawn from the other views
 every sequence of the batch, and the pairs of the sequences whose ``meta.json`` says
 ``"success": true`` share one label per time step. The N-pair loss then pulls the successful
 demos' frames at step t together, whatever differs between them (start pose, the path of the
-arm), and pushes every other sequence's frame at the same step away from them. What the
-successful demos have in common at a step is how far the task has got (the tilt over the target,
-where the beads are), so the embedding learns that rather than which demo it is watching; and
-the failed and agent videos' frames at the same instant are the hard negatives that make it tell
-a pour from a near-pour. It needs demos that pour on the same schedule (the expert's script does,
-within a few steps) and an outcome per video, a weak label the user gives or the simulator knows.
+arm), and pushes every other sequence's frame at the same step away from them: the intent is an
+embedding of how far the task has got (the tilt over the target, where the beads are) rather
+than of which demo it is watching, with the failed and agent videos' frames at the same instant
+as the hard negatives. It needs demos that pour on the same schedule (the expert's script does,
+within a few steps) and an outcome per video, a weak label the user gives or the simulator
+knows. docs/results.md ("Successful demos aligned by step") has what it did: better on the
+scripted pours, not on the agents' own episodes.
 
 Examples:
     >>> ds = MultiViewVideos("runs/demos", split="train")  # doctest: +SKIP
@@ -147,26 +148,26 @@ class TimeContrastiveSampler:
         g = self.generator(step)
         ds, k = self.dataset, self.steps_per_sequence
         chosen = torch.randperm(len(ds), generator=g)[: self.sequences_per_batch].tolist()
+        decoded = [ds.views(index) for index in chosen]  # decoded first: exact lengths
+        for index, views in zip(chosen, decoded, strict=True):
+            if views[0].shape[0] < k:
+                raise ValueError(
+                    f"sequence {ds.names[index]!r} has {views[0].shape[0]} decoded frames, fewer "
+                    f"than steps_per_sequence={k}"
+                )
         shared_t = None
         if self.align_successes:
-            shortest = min(ds.length(index) for index in chosen)
+            shortest = min(views[0].shape[0] for views in decoded)
             shared_t = torch.randperm(shortest, generator=g)[:k]
         anchors, positives, sequences, times, anchor_views, positive_views = [], [], [], [], [], []
-        for index in chosen:
-            views = ds.views(index)  # decodes first, so the length below is exact
+        for index, views in zip(chosen, decoded, strict=True):
             length = views[0].shape[0]
-            if length < k:
-                raise ValueError(
-                    f"sequence {ds.names[index]!r} has {length} decoded frames, fewer than "
-                    f"steps_per_sequence={k}"
-                )
             if shared_t is None:
                 span = min(self.window, length)
                 start = int(torch.randint(length - span + 1, (1,), generator=g))
                 t = start + torch.randperm(span, generator=g)[:k]
             else:
-                # The decoded length can fall short of the counted one the steps were drawn from.
-                t = shared_t.clamp(max=length - 1)
+                t = shared_t
             num_views = len(views)
             a = torch.randint(num_views, (k,), generator=g)
             p = (a + 1 + torch.randint(num_views - 1, (k,), generator=g)) % num_views
