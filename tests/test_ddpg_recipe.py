@@ -26,7 +26,13 @@ from atnet_rl.agents import (
     load_expert_video,
     load_training_state,
 )
-from atnet_rl.agents.agent_demos import JOINT_TOLERANCE, record_agent_demos, run_episodes
+from atnet_rl.agents.agent_demos import (
+    JOINT_TOLERANCE,
+    RunEpisode,
+    choose_episodes,
+    record_agent_demos,
+    run_episodes,
+)
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import total_updates
 from atnet_rl.agents.stages import (
@@ -514,6 +520,34 @@ def test_joint_trajectory_distance_holds_the_last_expert_state():
     assert joint_trajectory_distance(agent, expert) == pytest.approx(2.0)
 
 
+def _episode(index: int, beads: float) -> RunEpisode:
+    return RunEpisode(index, index, np.zeros((2, 6), np.float32), np.zeros((2, 6)), beads)
+
+
+def test_choose_episodes_spreads_or_picks_by_outcome():
+    beads = [0.0, 0.9, 0.02, 0.1, 1.0, 0.7, 0.69, 0.05, 0.8, 0.3]
+    episodes = [_episode(k, b) for k, b in enumerate(beads)]
+    assert [e.index for e in choose_episodes(episodes, 4)] == [0, 3, 6, 9]  # 0, 3, 6, 9 of 0..9
+    # pours (>= 0.7): 1 4 5 8; near-pours (0.05 <= b < 0.7): 3 6 7 9; 0 and 2 are neither.
+    # 3 of 4 are positions 0, 1.5 -> 2 (numpy rounds half to even), 3
+    assert [e.index for e in choose_episodes(episodes, pours=3, near_pours=2)] == [1, 5, 8, 3, 9]
+    assert [e.index for e in choose_episodes(episodes, pours=4)] == [1, 4, 5, 8]
+    assert [e.index for e in choose_episodes(episodes, near_pours=1)] == [3]
+    assert [e.index for e in choose_episodes(episodes, pours=1, pour_fraction=0.95)] == [4]
+    with pytest.raises(ValueError, match="4 episodes with >= 0.7 of the beads in .* 5 asked"):
+        choose_episodes(episodes, pours=5)
+    with pytest.raises(ValueError, match="4 episodes with 0.05 to 0.7 of the beads in"):
+        choose_episodes(episodes, near_pours=5)
+    with pytest.raises(ValueError, match="give either count .* or pours and near_pours"):
+        choose_episodes(episodes, 2, pours=1)
+    with pytest.raises(ValueError, match="give either count"):
+        choose_episodes(episodes)
+    with pytest.raises(ValueError, match="pours must be a non-negative integer, got -1"):
+        choose_episodes(episodes, pours=-1, near_pours=2)
+    with pytest.raises(ValueError, match="count must be a positive integer, got 1.5"):
+        choose_episodes(episodes, 1.5)
+
+
 def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "run.name=ag", "reward.source=joints"))
     run = tmp_path / "ag"
@@ -545,8 +579,22 @@ def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
     actions[STEPS:2 * STEPS] = -actions[STEPS:2 * STEPS]  # episode 1, in place on disk
     with pytest.raises(RuntimeError, match="replaying episode 1 of .* leaves its joint angles"):
         record_agent_demos(tampered, tmp_path / "bad", 2, progress=False)
-    with pytest.raises(ValueError, match="3 complete episodes after its random ones, 4 asked"):
+    with pytest.raises(ValueError, match="3 episodes after the random ones, 4 asked"):
         record_agent_demos(run, tmp_path / "more", 4, progress=False)
+    # the beads of each episode are the run's log, and the replay reproduces them
+    logged = torch.load(run / "checkpoint.pt", weights_only=True)["progress"]["episodes"]
+    assert [e.beads_in_target for e in episodes] == [row["beads_in_target"] for row in logged]
+    assert [m["beads_in_target"] for m in metas] == [episodes[1].beads_in_target,
+                                                     episodes[3].beads_in_target]
+    by_outcome = sum(e.beads_in_target >= cfg.eval.success_threshold for e in episodes[1:])
+    with pytest.raises(ValueError, match=f"{by_outcome} episodes with >= 0.7 of the beads in"):
+        record_agent_demos(run, tmp_path / "pours", pours=by_outcome + 1, progress=False)
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    state["progress"]["episodes"][1]["beads_in_target"] += 0.5
+    torch_save(state, tampered / "checkpoint.pt")
+    actions[STEPS:2 * STEPS] = -actions[STEPS:2 * STEPS]  # episode 1's actions back as they were
+    with pytest.raises(RuntimeError, match="its beads in the target by 0.5"):
+        record_agent_demos(tampered, tmp_path / "bad", 1, progress=False)
     with pytest.raises(ValueError, match="count must be a positive integer"):
         record_agent_demos(run, tmp_path / "none", 0, progress=False)
     with pytest.raises(ValueError, match="prefix must be a plain file name"):
