@@ -501,7 +501,7 @@ def test_aligned_sampler_shares_steps_and_labels_of_successes(outcome_dataset):
     ds = outcome_dataset
     k = 5
     sampler = TimeContrastiveSampler(ds, 4, k, augment=False, seed=2, align_successes=True)
-    assert sampler.successful.tolist() == [True, False, True, False]
+    assert [sampler.is_successful(i) for i in range(4)] == [True, False, True, False]
     for step in range(6):
         batch = sampler.batch(step)
         sequence, time, labels = batch["sequence"], batch["time"], batch["labels"]
@@ -515,7 +515,7 @@ def test_aligned_sampler_shares_steps_and_labels_of_successes(outcome_dataset):
                 assert int(labels[j]) == j + k
         # Pairs share a label exactly when both are successful and at the same step.
         same = labels[:, None] == labels[None, :]
-        success = sampler.successful[sequence]
+        success = torch.tensor([sampler.is_successful(int(i)) for i in sequence])
         expected = (time[:, None] == time[None, :]) & success[:, None] & success[None, :]
         assert torch.equal(same, expected | torch.eye(len(labels), dtype=torch.bool))
     plain = TimeContrastiveSampler(ds, 4, k, augment=False, seed=2)

@@ -463,6 +463,23 @@ def test_refresh_settings_are_checked_before_anything_runs(tmp_path, extra, mess
 def test_a_refresh_interval_that_is_not_a_number_is_named(tmp_path):
     with pytest.raises(ConfigError, match="refresh.every_frames"):
         checked(tmp_path, "refresh.every_frames=often")
+    with pytest.raises(ConfigError, match="refresh.align_successes"):
+        checked(tmp_path, "refresh.align_successes=often")
+
+
+def test_an_aligned_refresh_needs_two_successful_demos(shared, tmp_path):
+    # the tiny demos' 4-step pours pour nothing: no successful demo to align the agent's with
+    assert not any(json.loads(m.read_text()).get("success")
+                   for m in (shared / "demos").glob("*/train/*/meta.json"))
+    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    result = subprocess.run(
+        [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=al", *REFRESH,
+                                            "refresh.align_successes=true")],
+        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert result.returncode != 0
+    assert 'ValueError: align_successes needs at least two sequences whose meta.json has ' \
+           '"success": true, got 0 of' in result.stderr
+    assert not (tmp_path / "al" / "checkpoint.pt").exists()  # before any learning
 
 
 @pytest.mark.parametrize(("option", "message"), [

@@ -42,6 +42,17 @@ def demos(tmp_path_factory) -> MultiViewVideos:
     return MultiViewVideos(root, split="train", image_size=32)
 
 
+@pytest.fixture(scope="module")
+def outcome_demos(tmp_path_factory) -> MultiViewVideos:
+    """Three demos of 10 frames, the first two successful."""
+    root = tmp_path_factory.mktemp("outcome_demos")
+    rng = np.random.default_rng(1)
+    for k in range(3):
+        views = [rng.integers(0, 256, (10, 32, 32, 3), dtype=np.uint8) for _ in range(2)]
+        write_demo(root / "train" / f"demo{k}", views, [{}] * 10, {"seed": k, "success": k < 2})
+    return MultiViewVideos(root, split="train", image_size=32)
+
+
 def test_nstep_returns_are_torchrls_multistep_sums():
     torch.manual_seed(0)
     rewards = torch.randn(1, 11, 1)
@@ -221,3 +232,43 @@ def test_only_whole_episodes_long_enough_for_a_batch_enter_the_pool(demos):
     assert torch.equal(kept[0], pixels[2:6]) and torch.equal(kept[1], pixels[2:6] + 100)
     with pytest.raises(ValueError, match="the frame store holds 16 frames"):
         refresh.add_batch(torch.cat([data, data]))
+
+
+def test_an_aligned_refresh_counts_the_agents_pours_as_successes(outcome_demos):
+    expert = ExpertVideo(np.zeros((STEPS + 1, 32, 32, 3), np.uint8), np.zeros((STEPS + 1, 6)),
+                         envs.__path__[0])
+    net = ATNet(backbone="small", image_size=32).eval()
+    refresh = EmbeddingRefresh(
+        net, [ExpertAlignmentReward(torch.randn(STEPS + 1, 32))], expert.frames, outcome_demos,
+        pixels_key="pixels", view_key=view_keys(CAMERA)[0], capacity=8 * STEPS, iterations=1,
+        episodes=2, sequences_per_batch=5, steps_per_sequence=2, lr=1e-3, reg_lambda=0.002,
+        gamma=0.9, seed=0, align_successes=True, success_fraction=0.9)
+    # three whole episodes ending with 0.9, 0.5 and 1.0 of the beads in; the pool keeps two
+    steps = torch.arange(STEPS).repeat(3)
+    done = (steps == STEPS - 1).unsqueeze(-1)
+    beads = torch.tensor([0.9, 0.5, 1.0]).repeat_interleave(STEPS)
+    pixels = torch.arange(3 * STEPS, dtype=torch.uint8).reshape(-1, 1, 1, 1).expand(-1, 32, 32, 3)
+    data = TensorDict({"step_count": steps.unsqueeze(-1), "next": {
+        "step_count": (steps + 1).unsqueeze(-1), "done": done, "beads_in_target": beads,
+        "pixels": pixels, view_keys(CAMERA)[0]: pixels + 100}}, [3 * STEPS])
+    refresh.add_batch(data)
+    pool = refresh.pool
+    assert pool.successes == [False, True] and pool.names[-2:] == ["agent_1", "agent_2"]
+    assert [pool.meta(i)["success"] for i in range(len(pool))] == [True, True, False, False, True]
+    # all five sequences in each batch: the two successful demos and the last episode share
+    # one label per step, the failed demo and the 0.5 episode keep their own
+    for step in range(3):
+        batch = refresh.sampler.batch(step)
+        sequence, time, labels = batch["sequence"], batch["time"], batch["labels"]
+        successful = torch.tensor([int(i) in (0, 1, 4) for i in sequence])
+        same = labels[:, None] == labels[None, :]
+        expected = (time[:, None] == time[None, :]) & successful[:, None] & successful[None, :]
+        assert torch.equal(same, expected | torch.eye(len(labels), dtype=torch.bool))
+    restored = EpisodePool(outcome_demos, 2)
+    restored.load_state_dict(pool.state_dict())
+    assert restored.successes == pool.successes
+    # without alignment no outcome is read (the pool's episodes count as not successful)
+    plain = make_refresh(net, [ExpertAlignmentReward(torch.randn(STEPS + 1, 32))], expert,
+                         outcome_demos)
+    plain.add_batch(data.exclude(("next", "beads_in_target")))
+    assert plain.pool.successes == [False] * 3

@@ -117,6 +117,7 @@ class RefreshConfig:
     iterations: int = MISSING
     episodes: int = MISSING
     lr: float = MISSING
+    align_successes: bool = MISSING
 
 
 @dataclass

@@ -138,7 +138,8 @@ def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path
         iterations=r.iterations, episodes=r.episodes,
         sequences_per_batch=e.sequences_per_batch or defaults.data.sequences_per_batch,
         steps_per_sequence=e.steps_per_sequence or defaults.data.steps_per_sequence,
-        lr=r.lr, reg_lambda=defaults.loss.reg_lambda, gamma=cfg.loss.gamma, seed=cfg.seed)
+        lr=r.lr, reg_lambda=defaults.loss.reg_lambda, gamma=cfg.loss.gamma, seed=cfg.seed,
+        align_successes=r.align_successes)
 
 
 def make_cluster(cfg: DictConfig) -> RayCluster:

@@ -9,6 +9,11 @@ N-pair loss, on the demo dataset and the agent's latest episodes seen from two c
 policy camera and ``camera``; the train env renders the second one), then the expert video is
 embedded again and every reward in the replay buffer is recomputed with the new network.
 
+With ``align_successes`` the batches are those of the embedding trainer's
+``data.align_successes``: the agent's episodes that poured (at least ``success_fraction`` of the
+beads in the target) and the demos' successful ones share a label per step, so a refresh pulls
+the agent's pours towards the expert's frames instead of pushing every agent frame away.
+
 What stays fixed: the agent's *state* keeps the embedding it started with (a second copy of
 the network), so the transitions in the buffer stay valid states; only their rewards change.
 
@@ -44,6 +49,7 @@ from atnet_rl.data import MultiViewVideos, TimeContrastiveSampler
 from atnet_rl.losses import time_contrastive_loss
 from atnet_rl.nets import EmbeddingNet
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, embed_trajectory
+from envs.recording import SUCCESS_FRACTION
 
 FRAME_INDEX_KEY = "frame_index"  # a transition's row in the refresh's frame store
 EMBED_CHUNK = 1024  # frames per forward when the buffer's rewards are recomputed
@@ -80,7 +86,8 @@ def nstep_returns(rewards: torch.Tensor, index: torch.Tensor, steps: torch.Tenso
 class EpisodePool:
     """The videos a refresh trains on: the demo dataset's sequences, then the agent's latest
     ``max_episodes`` episodes, with the interface :class:`~atnet_rl.data.TimeContrastiveSampler`
-    reads (``len``, ``names``, ``num_views``, ``length``, ``views``).
+    reads (``len``, ``names``, ``num_views``, ``length``, ``views``, ``meta``: an episode's is
+    ``{"success": ...}`` as it was added).
 
     Args:
         demos: the demo dataset (its train split).
@@ -93,17 +100,21 @@ class EpisodePool:
         self.demos = demos
         self.max_episodes = max_episodes
         self.episodes: list[list[torch.Tensor]] = []
+        self.successes: list[bool] = []
         self.added = 0
 
-    def add(self, views: Sequence[torch.Tensor]) -> None:
-        """One agent episode: two or more uint8 ``[T, H, W, 3]`` views of the same frames."""
+    def add(self, views: Sequence[torch.Tensor], success: bool = False) -> None:
+        """One agent episode: two or more uint8 ``[T, H, W, 3]`` views of the same frames, and
+        whether it succeeded."""
         views = [torch.as_tensor(v).clone() for v in views]  # not views of a collector's batch
         if len(views) < 2 or any(v.shape != views[0].shape for v in views):
             raise ValueError(f"an episode needs two or more views of one shape, got "
                              f"{[tuple(v.shape) for v in views]}")
         self.episodes.append(views)
+        self.successes.append(bool(success))
         self.added += 1
-        del self.episodes[: max(len(self.episodes) - self.max_episodes, 0)]
+        drop = max(len(self.episodes) - self.max_episodes, 0)
+        del self.episodes[:drop], self.successes[:drop]
 
     def __len__(self) -> int:
         return len(self.demos) + len(self.episodes)
@@ -126,11 +137,17 @@ class EpisodePool:
             return self.demos.length(index)
         return int(self.episodes[index - len(self.demos)][0].shape[0])
 
+    def meta(self, index: int) -> dict[str, Any]:
+        if index < len(self.demos):
+            return self.demos.meta(index)
+        return {"success": self.successes[index - len(self.demos)]}
+
     def state_dict(self) -> dict[str, Any]:
-        return {"episodes": self.episodes, "added": self.added}
+        return {"episodes": self.episodes, "successes": self.successes, "added": self.added}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.episodes = [list(views) for views in state["episodes"]]
+        self.successes = list(state["successes"])
         self.added = int(state["added"])
 
 
@@ -156,6 +173,11 @@ class EmbeddingRefresh:
         gamma: the n-step returns' discount (``loss.gamma``).
         seed: seeds the batches (refresh ``r``'s iteration ``k`` is batch
             ``r * iterations + k`` of one stream).
+        align_successes: the batches of ``data.align_successes``: the same steps in every
+            sequence, one label per step for the successful ones, which are the demos whose
+            meta says so and the agent's episodes that end with at least ``success_fraction`` of
+            the beads in the target (``("next", "beads_in_target")`` of the collector batch).
+        success_fraction: see ``align_successes``; the recordings' rule by default.
     """
 
     def __init__(
@@ -176,6 +198,8 @@ class EmbeddingRefresh:
         reg_lambda: float,
         gamma: float,
         seed: int,
+        align_successes: bool = False,
+        success_fraction: float = SUCCESS_FRACTION,
     ) -> None:
         if iterations < 1:
             raise ValueError(f"refresh iterations must be >= 1, got {iterations}")
@@ -190,7 +214,9 @@ class EmbeddingRefresh:
         self.gamma = gamma
         self.sampler = TimeContrastiveSampler(
             self.pool, sequences_per_batch=min(sequences_per_batch, len(demos)),
-            steps_per_sequence=steps_per_sequence, augment=False, seed=seed)
+            steps_per_sequence=steps_per_sequence, augment=False, seed=seed,
+            align_successes=align_successes)
+        self.success_fraction = success_fraction
         self.optimizer = torch.optim.Adam(net.param_groups(), lr=lr)
         size = self.expert_frames.shape[1:]
         self.frames = torch.zeros((capacity, *size), dtype=torch.uint8)
@@ -221,8 +247,11 @@ class EmbeddingRefresh:
                 # terminate_on_failure ended early may not be)
                 if bool((episode["step_count"][0] == 0).all()) \
                         and len(episode) >= self.sampler.steps_per_sequence:
+                    # the outcome only matters (and is only read) when the batches align by it
+                    success = self.sampler.align_successes and float(
+                        episode["next", "beads_in_target"].reshape(-1)[-1]) >= self.success_fraction
                     self.pool.add([episode["next", self.pixels_key],
-                                   episode["next", self.view_key]])
+                                   episode["next", self.view_key]], success=success)
                 start = end + 1
         return index
 

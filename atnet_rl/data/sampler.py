@@ -105,24 +105,27 @@ class TimeContrastiveSampler:
                     f"sequence {dataset.names[i]!r} has {dataset.length(i)} frames, fewer than "
                     f"steps_per_sequence={steps_per_sequence}"
                 )
-        # Only read when asked: other pools of sequences (the refresh's episodes) have no meta.
-        self.successful = (
-            torch.tensor([bool(dataset.meta(i).get("success", False))
-                          for i in range(len(dataset))])
-            if align_successes else torch.zeros(len(dataset), dtype=torch.bool))
-        if align_successes and int(self.successful.sum()) < 2:
-            raise ValueError(
-                f"align_successes needs at least two sequences whose meta.json has \"success\": "
-                f"true, got {int(self.successful.sum())} of {len(dataset)}"
-            )
         self.align_successes = align_successes
         self.dataset = dataset
+        if align_successes:
+            successful = sum(self.is_successful(i) for i in range(len(dataset)))
+            if successful < 2:
+                raise ValueError(
+                    f"align_successes needs at least two sequences whose meta.json has "
+                    f"\"success\": true, got {successful} of {len(dataset)}"
+                )
         self.sequences_per_batch = sequences_per_batch
         self.steps_per_sequence = steps_per_sequence
         self.augment = augment
         self.seed = seed
         self.window = window
         self.augmentation = augmentation if augmentation is not None else TCNAugmentation()
+
+    def is_successful(self, index: int) -> bool:
+        """Whether sequence ``index`` counts as successful: its meta's ``"success"``. Read per
+        batch, since a pool that grows (the refresh's) has new outcomes; only with
+        ``align_successes``, since other pools need no meta."""
+        return bool(self.dataset.meta(index).get("success", False))
 
     @property
     def batch_size(self) -> int:
@@ -184,8 +187,7 @@ class TimeContrastiveSampler:
             anchor, positive = both[: len(anchor)], both[len(anchor) :]
         labels = torch.arange(self.batch_size)
         if self.align_successes:
-            sequence = torch.cat(sequences)
-            successful = self.successful[sequence]
+            successful = torch.tensor([self.is_successful(i) for i in chosen]).repeat_interleave(k)
             # A successful pair's label is its step's position in the shared K (0..K-1); the
             # others keep their unique labels, all >= K.
             step_of_pair = torch.arange(self.batch_size) % k

@@ -95,6 +95,9 @@ refresh:                    # beyond the paper: the reward's embedding goes on t
                             # embedding.steps_per_sequence pairs each, from the demos and the agent's episodes)
   episodes: 48              # the agent's latest episodes in the refresh's training pool
   lr: 3.0e-4                # Adam learning rate of the refresh (the embedding trained at 1e-3 from scratch)
+  align_successes: false    # true: the refresh's batches align the successful sequences by step (the
+                            # embedding's data.align_successes): the demos' successful ones and the agent's
+                            # episodes with >= 90% of the beads in are positives of each other at a step
 buffer:
   capacity: 100000          # transitions (embeddings + joints, no frames: ~0.5 kB each)
   batch_size: 128           # sampled transitions per update, the newest one included (CER)
