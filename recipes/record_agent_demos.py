@@ -31,7 +31,8 @@ from atnet_rl.agents.agent_demos import NEAR_POUR_FRACTION, record_agent_demos  
 
 def main(argv: list[str]) -> list[Path]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run", help="a ddpg_pour run directory (config.yaml, replay_buffer_*/)")
+    parser.add_argument("run", help="a ddpg_pour run directory (config.yaml, checkpoint.pt, "
+                                    "replay_buffer_*/)")
     parser.add_argument("--dataset", default="runs/datasets/ddpg_pour",
                         help="dataset root; the demos go to <dataset>/train/agent_<i>/")
     parser.add_argument("--count", type=int, default=None,

@@ -334,10 +334,12 @@ def test_a_timing_window_scores_each_episode_at_least_as_high(tmp_path):
 
 def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
     """A ddpg_pour run directory whose buffer holds ``episodes`` (bench Episodes with their
-    actions): the recipe's config and the buffer entries ``run_episodes`` reads."""
+    actions): the recipe's config, the buffer entries and the checkpoint's episode log that
+    ``run_episodes`` reads."""
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
+    from atnet_rl.agents import save_training_state
     from atnet_rl.config import load_config
     from atnet_rl.replay import make_replay_buffer
 
@@ -359,6 +361,10 @@ def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
             "step_count": torch.arange(steps).unsqueeze(-1), ("next", "done"): done,
         }, batch_size=[steps]))
     buffer.dumps(run / f"replay_buffer_{len(buffer)}")
+    log = [{"frames": 0, "reward": 0.0, "beads_in_target": episode.beads}
+           for episode, _ in episodes]
+    save_training_state(run / "checkpoint.pt", replay_buffer=f"replay_buffer_{len(buffer)}",
+                        progress={"episodes": log})
     return run
 
 

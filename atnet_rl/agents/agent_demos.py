@@ -68,7 +68,7 @@ def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisod
     """The run's config and every complete training episode in its last checkpointed buffer.
 
     Raises:
-        FileNotFoundError: ``run_dir`` holds no config.yaml or no replay buffer.
+        FileNotFoundError: ``run_dir`` holds no config.yaml or no checkpoint.pt.
         ValueError: the run's episodes cannot be replayed one by one (several env workers or
             collectors interleave them, or the buffer overwrote its first transitions).
     """
