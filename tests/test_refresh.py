@@ -32,25 +32,25 @@ STEPS = 4  # per episode
 CAMERA = "first_person"
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory) -> MultiViewVideos:
-    root = tmp_path_factory.mktemp("demos")
+def random_demos(root, successes: tuple[bool, ...] | None = None) -> MultiViewVideos:
+    """Three demos of 10 random frames in two views; ``successes`` their meta's outcomes."""
     rng = np.random.default_rng(0)
     for k in range(3):
         views = [rng.integers(0, 256, (10, 32, 32, 3), dtype=np.uint8) for _ in range(2)]
-        write_demo(root / "train" / f"demo{k}", views, [{}] * 10, {"seed": k})
+        meta = {"seed": k} if successes is None else {"seed": k, "success": successes[k]}
+        write_demo(root / "train" / f"demo{k}", views, [{}] * 10, meta)
     return MultiViewVideos(root, split="train", image_size=32)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> MultiViewVideos:
+    return random_demos(tmp_path_factory.mktemp("demos"))
 
 
 @pytest.fixture(scope="module")
 def outcome_demos(tmp_path_factory) -> MultiViewVideos:
-    """Three demos of 10 frames, the first two successful."""
-    root = tmp_path_factory.mktemp("outcome_demos")
-    rng = np.random.default_rng(1)
-    for k in range(3):
-        views = [rng.integers(0, 256, (10, 32, 32, 3), dtype=np.uint8) for _ in range(2)]
-        write_demo(root / "train" / f"demo{k}", views, [{}] * 10, {"seed": k, "success": k < 2})
-    return MultiViewVideos(root, split="train", image_size=32)
+    """The first two successful."""
+    return random_demos(tmp_path_factory.mktemp("outcome_demos"), (True, True, False))
 
 
 def test_nstep_returns_are_torchrls_multistep_sums():
