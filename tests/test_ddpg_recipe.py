@@ -612,6 +612,11 @@ def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
     actions[STEPS:2 * STEPS] = -actions[STEPS:2 * STEPS]  # episode 1's actions back as they were
     with pytest.raises(RuntimeError, match="its beads in the target by 0.5"):
         record_agent_demos(tampered, tmp_path / "bad", 1, progress=False)
+    # a log shorter than the buffer cannot say how the later episodes ended
+    state["progress"]["episodes"] = state["progress"]["episodes"][:2]
+    torch_save(state, tampered / "checkpoint.pt")
+    with pytest.raises(ValueError, match="buffer holds episode 2, the checkpoint's log only 2"):
+        run_episodes(tampered)
     with pytest.raises(ValueError, match="count must be a positive integer"):
         record_agent_demos(run, tmp_path / "none", 0, progress=False)
     with pytest.raises(ValueError, match="prefix must be a plain file name"):
