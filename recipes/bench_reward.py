@@ -8,6 +8,8 @@ asked for:
 
 - ``--checkpoint C``: the paper's reward, ``reward.source=embedding`` with embedding ``C``
   (scorer name: the path),
+- ``--worst-case``: with two or more checkpoints, also the worst case of their rewards at each
+  step (``reward.ensemble`` of the recipe, ``WorstCaseReward``; scorer ``worst case``),
 - ``--ceilings joints``: ``reward.source=joints``, the rollout's joint angles against the
   reference expert's at the same step (scorer ``ceiling:joints``),
 - ``--ceilings state``: ``reward.source=state``, the env's ``info["task_state"]`` against the
@@ -97,6 +99,7 @@ SUCCESS = 0.7  # bead fraction of a successful pour (ddpg_pour.yaml eval.success
 GROUPS = ("expert", *envs.FAILURE_KINDS, "still", "random", "hack")
 AGENT_GROUP = "agent"
 CEILINGS = ("joints", "state")
+WORST_CASE = "worst case"  # the scorer of --worst-case
 # Pixels are rendered every step whatever the scorers; without an embedding only their cost
 # matters, and 16 px is the smallest the cameras render cheaply.
 CEILING_IMAGE_SIZE = 16
@@ -469,6 +472,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--reward-cameras", nargs="+", default=[],
                         help="the recipe's reward.cameras: other seen cameras whose view also "
                              "enters the embedding reward")
+    parser.add_argument("--worst-case", action="store_true",
+                        help="also score the worst case of the --checkpoint rewards at each step "
+                             "(the recipe's reward.ensemble: the first checkpoint is the run's "
+                             "embedding, the others its members)")
     parser.add_argument("--steps", type=int, default=80, help="steps per episode")
     parser.add_argument("--episodes", type=int, default=5,
                         help="episodes per group (the reward issue asks for at least 5)")
@@ -483,6 +490,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if not args.checkpoint and not args.ceilings:
         parser.error("nothing to score: give --checkpoint and/or --ceilings")
+    if args.worst_case and len(set(args.checkpoint)) < 2:
+        parser.error("--worst-case needs at least two different --checkpoint files")
     torch.set_num_threads(args.threads)
 
     for path in args.checkpoint:
@@ -526,6 +535,9 @@ def main(argv: list[str] | None = None) -> dict:
             reward = make_reward(embedding_target(reference, embedding, views), window=w)
             scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
                 e.pixels, emb, r, e.views)
+        if args.worst_case:
+            members = [scorers[path + tag] for path in embeddings]
+            scorers[WORST_CASE + tag] = lambda e, m=members: np.min([f(e) for f in m], axis=0)
         for source in ceilings:
             reward = make_reward(ceiling_target(source, reference), window=w)
             scorers[f"ceiling:{source}{tag}"] = lambda e, s=source, r=reward: ceiling_rewards(
@@ -548,7 +560,7 @@ def main(argv: list[str] | None = None) -> dict:
         report(name, results[name])
         for k, g in enumerate(groups):
             ax.plot(np.arange(1, args.steps + 1), per_step[k].mean(0), label=g)
-        title = name if name.startswith("ceiling:") else Path(name).parent.name
+        title = name if name.startswith(("ceiling:", WORST_CASE)) else Path(name).parent.name
         ax.set(title=title, xlabel="step", ylabel="reward (normalised)")
         ax.legend(fontsize=8)
     fig.tight_layout()

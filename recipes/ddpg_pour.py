@@ -88,13 +88,17 @@ def train_ddpg(
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     checkpoint, progress, best = TrainingCheckpoint(run_dir), Progress(), BestActor()
-    first_episode, embedding_digest = 0, file_digest(embedding_checkpoint)
+    first_episode = 0
+    embedding_digest = "+".join(file_digest(Path(p))
+                                for p in [embedding_checkpoint, *cfg.reward.ensemble])
     if checkpoint.exists():  # the episode count fixes the next episodes' seeds
         stored = checkpoint.peek()
         if stored.get("embedding_digest", embedding_digest) != embedding_digest:
             raise ConfigError(
                 f"{checkpoint.path} was trained with another embedding than {embedding_checkpoint}"
-                " (its states and rewards would not match): use another run.name"
+                + (f" with reward.ensemble={list(cfg.reward.ensemble)}" if cfg.reward.ensemble
+                   else "")
+                + " (its states and rewards would not match): use another run.name"
             )
         first_episode = len(stored["progress"]["episodes"])
     envs = make_envs(cfg, embedding_checkpoint, expert, first_episode)
@@ -241,7 +245,8 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     stages, started = StageTimer(), time.perf_counter()
     sources = {name: embedding_source(cfg, name) for name in architectures}
     dataset = None
-    demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources.values() if s is not None))
+    demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources.values() if s is not None),
+                             *(checkpoint_seeds(Path(p)) for p in cfg.reward.ensemble))
     if None in sources.values() or cfg.refresh.every_frames is not None:
         with stages.stage("demos"):
             dataset = ensure_demos(cfg)

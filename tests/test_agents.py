@@ -29,7 +29,7 @@ from atnet_rl.agents import (
     state_keys,
 )
 from atnet_rl.agents.imitation_env import SeededEpisodes, view_keys
-from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY
+from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
 from atnet_rl.data import write_demo
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
@@ -118,6 +118,42 @@ def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, wid
     # the joints reward: minus the distance of the joint angles to the (all-zero) expert's
     assert torch.allclose(rollout["next", "reward"].squeeze(-1),
                           -rollout["next", "joint_pos"].norm(dim=-1))
+
+
+def test_pour_env_with_a_reward_ensemble_pays_the_worst_member(net):
+    """The reward of a pour env with one ensemble member is, at every step, the lower of the
+    state embedding's reward and the member's, each computed by hand from the frames."""
+    torch.manual_seed(1)
+    other = ATNet(backbone="small", image_size=32).eval()
+    frames = np.random.default_rng(0).integers(0, 256, (5, 32, 32, 3), dtype=np.uint8)
+    video = ExpertVideo(frames, np.zeros((5, 6)), envs.__path__[0])
+    target = alignment_target("embedding", video, ATNetEmbedding(net))
+    member = alignment_target("embedding", video, ATNetEmbedding(other))
+    shifted = member.trajectory.clone()
+    shifted[3:] += 10.0  # far from every frame from step 3 on: each member is the worst somewhere
+    member = AlignmentTarget(member.source, "ensemble_embedding_0", shifted)
+    env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target, image_size=32,
+                        policy_camera="third_person_0", num_beads=4, max_episode_steps=4,
+                        layout_seed=5, seed=3, reward_normalize=True, reward_scale=0.5,
+                        reward_ensemble=((other, member),))
+    try:
+        check_env_specs(env)
+        rollout = env.rollout(4)
+    finally:
+        env.close()
+    assert "ensemble_embedding_0" not in rollout["next"].keys()
+    pixels = rollout["next", "pixels"]
+    steps = rollout["next", "step_count"]
+    own = ExpertAlignmentReward(target.trajectory, normalize=True, scale=0.5).score(
+        ATNetEmbedding(net).embed(pixels), steps)
+    theirs = ExpertAlignmentReward(member.trajectory, normalize=True, scale=0.5).score(
+        ATNetEmbedding(other).embed(pixels), steps)
+    torch.testing.assert_close(rollout["next", "reward"], torch.minimum(own, theirs))
+    assert (theirs < own).any() and (own < theirs).any()
+    with pytest.raises(ValueError, match="must be distinct"):
+        make_pour_env(ATNetEmbedding(net), target, image_size=32, policy_camera="third_person_0",
+                      num_beads=4, max_episode_steps=4, layout_seed=5,
+                      reward_ensemble=((other, target),))
 
 
 def test_parallel_workers_run_their_own_episode_seeds(net):

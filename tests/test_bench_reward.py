@@ -312,6 +312,32 @@ def test_end_to_end_scores_checkpoint_and_both_ceilings(tmp_path):
         assert not scorer["targets"]["separation"]["pass"]
 
 
+def test_worst_case_scores_the_lowest_checkpoint_reward_of_each_step(tmp_path):
+    paths = []
+    for k in range(2):
+        torch.manual_seed(k)
+        paths.append(tmp_path / f"net{k}.pt")
+        ATNet(backbone="small", image_size=32).save(paths[-1])
+    results = bench_reward.main(["--checkpoint", *map(str, paths), "--worst-case", "--steps",
+                                 "4", "--episodes", "2", "--out", str(tmp_path / "out")])
+    assert list(results) == [*map(str, paths), bench_reward.WORST_CASE]
+    for group in bench_reward.GROUPS:
+        first, second, worst = (results[name]["groups"][group]["returns"] for name in results)
+        # a sum of step minima is at most either member's sum of steps
+        assert all(w <= min(a, b) + 1e-6 for w, a, b in zip(worst, first, second, strict=True))
+    worst = [r for g in bench_reward.GROUPS for r in results["worst case"]["groups"][g]["returns"]]
+    own = [r for g in bench_reward.GROUPS for r in results[str(paths[0])]["groups"][g]["returns"]]
+    assert worst != own  # two random nets: the second lowers some step
+
+
+def test_worst_case_needs_two_checkpoints(tmp_path, capsys):
+    path = tmp_path / "net.pt"
+    ATNet(backbone="small", image_size=32).save(path)
+    with pytest.raises(SystemExit):
+        bench_reward.main(["--checkpoint", str(path), str(path), "--worst-case"])
+    assert "at least two different --checkpoint" in capsys.readouterr().err
+
+
 def test_ceilings_alone_render_small_frames(tmp_path):
     bench_reward.main(["--ceilings", "state", "--steps", "4", "--episodes", "1",
                        "--out", str(tmp_path)])

@@ -187,6 +187,26 @@ def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp
     assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
 
 
+def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path):
+    """min(R, R) = R: a copy of the run's embedding as the one member gives the plain run's
+    numbers exactly, so the ensemble's nets and transforms leave the run's RNG and buffer alone;
+    a resumed run with another ensemble is refused."""
+    own = shared / "emb" / "ddpg_pour_atnet_32px_seed0" / "best.pt"
+    copy = tmp_path / "copy.pt"
+    shutil.copy(own, copy)
+    trained = f"embedding.checkpoints.atnet={own}"
+    run_recipe(*tiny(shared, tmp_path, "run.name=plain", trained))
+    run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained, f"reward.ensemble=[{copy}]"))
+    assert eval_numbers(tmp_path / "ens") == eval_numbers(tmp_path / "plain")
+    other = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
+    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    refused = subprocess.run(
+        [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=ens", trained,
+                                            f"reward.ensemble=[{other}]")],
+        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert refused.returncode != 0 and "with reward.ensemble=" in refused.stderr
+
+
 def test_compare_mode_runs_both_embeddings(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "compare=true", "run.name=cmp",
                      f"collector.total_frames={2 * STEPS}"))
@@ -458,6 +478,37 @@ def test_selection_cameras_are_checked_before_anything_runs(tmp_path, cameras, e
 def test_refresh_settings_are_checked_before_anything_runs(tmp_path, extra, message):
     with pytest.raises(ConfigError, match=message):
         checked(tmp_path, *extra)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["reward.source=joints"], "needs reward.source=embedding"),
+    (["reward.cameras=[third_person_3]"], r"reward.cameras=\[\]"),
+    (["refresh.every_frames=100"], "refresh.every_frames=null"),
+    (["compare=true"], "compare=false"),
+    (["collector.backend=multi_sync", "collector.num_collectors=2"], "collector.backend=single"),
+])
+def test_a_reward_ensemble_needs_the_policy_cameras_embedding_reward(tmp_path, extra, message):
+    member = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
+    with pytest.raises(ConfigError, match=message):
+        checked(tmp_path, f"reward.ensemble=[{member}]", *extra)
+
+
+def test_reward_ensemble_members_are_checked_before_anything_runs(tmp_path):
+    member = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
+    checked(tmp_path, f"reward.ensemble=[{member}]")
+    with pytest.raises(ConfigError, match="repeats"):
+        checked(tmp_path, f"reward.ensemble=[{member},{member}]")
+    with pytest.raises(ConfigError, match="the run's own embedding is a member already"):
+        checked(tmp_path, f"reward.ensemble=[{member}]", f"embedding.checkpoints.atnet={member}")
+    with pytest.raises(FileNotFoundError, match="reward.ensemble: .*nowhere.pt does not exist"):
+        checked(tmp_path, f"reward.ensemble=[{tmp_path / 'nowhere.pt'}]")
+    with pytest.raises(ImageSizeError, match="reward.ensemble checkpoint"):
+        checked(tmp_path, f"reward.ensemble=[{shipped_checkpoint('atnet')}]")
+    blind = tmp_path / "blind"
+    blind.mkdir()
+    path = checkpoint_with_cameras(blind, camera_specs(["first_person", "third_person_3"]))
+    with pytest.raises(EmbeddingMismatchError, match="not on the env's policy camera"):
+        checked(tmp_path, f"reward.ensemble=[{path}]")
 
 
 def test_a_refresh_interval_that_is_not_a_number_is_named(tmp_path):

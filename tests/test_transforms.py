@@ -1,4 +1,5 @@
-"""ATNetEmbedding and ExpertAlignmentReward on real envs, batched envs, collectors, buffers."""
+"""ATNetEmbedding, ExpertAlignmentReward and WorstCaseReward on real envs, batched envs, collectors,
+buffers."""
 
 import cv2
 import gymnasium as gym
@@ -16,7 +17,7 @@ from torchrl.envs.utils import check_env_specs
 
 import envs
 from atnet_rl.nets import TCN, ATNet
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, WorstCaseReward
 
 SIZE = 32
 
@@ -479,3 +480,79 @@ def test_unreadable_or_missing_video(net, tmp_path):
         ExpertAlignmentReward.from_video(tmp_path / "junk.mp4", embedding)
     with pytest.raises(ValueError, match=r"T = 0"):
         ExpertAlignmentReward.from_frames(np.zeros((0, SIZE, SIZE, 3), np.uint8), embedding)
+
+
+# --- WorstCaseReward -------------------------------------------------------------------------
+
+
+def two_members(**rule):
+    first = ExpertAlignmentReward(EXPERT, in_key="a", **rule)
+    second = ExpertAlignmentReward(torch.tensor([[0.0, 0.0], [0.0, 1.0], [0.0, 2.0]]),
+                                   in_key="b", **rule)
+    return first, second
+
+
+def test_worst_case_is_the_lowest_member_reward_at_each_step():
+    a = torch.tensor([[0.0, 0.0], [3.0, 4.0], [0.0, 0.0]])
+    b = torch.tensor([[0.0, 3.0], [0.0, 1.0], [6.0, 8.0]])
+    td = TensorDict(a=a, b=b, step_count=torch.tensor([[0], [1], [2]]), batch_size=[3])
+    reward = WorstCaseReward(list(two_members(scale=2.0)))._call(td)["reward"]
+    # a is 0, 0, 10 from EXPERT; b is 3, 0, 10 from its expert (0, 0), (0, 1), (0, 2).
+    assert reward.squeeze(-1).tolist() == [-6.0, 0.0, -20.0]
+
+
+def test_worst_case_normalizes_each_member_by_its_own_expert_step():
+    # EXPERT's steps are 5 long, the second member's 1: at 1 unit off, the second is 5x worse.
+    td = TensorDict(a=torch.tensor([[3.0, 5.0]]), b=torch.tensor([[1.0, 1.0]]),
+                    step_count=torch.tensor([[1]]), batch_size=[1])
+    reward = WorstCaseReward(list(two_members(normalize=True)))._call(td)["reward"]
+    torch.testing.assert_close(reward, torch.tensor([[-1.0]]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 6), st.integers(0, 2), st.integers(0, 2**31 - 1))
+def test_worst_case_is_at_most_every_member_and_equals_one(t, window, seed):
+    generator = torch.Generator().manual_seed(seed)
+    members = [ExpertAlignmentReward(torch.randn(5, 3, generator=generator), in_key=key,
+                                     window=window, normalize=True) for key in "abc"]
+    td = TensorDict({**{key: torch.randn(2, 3, generator=generator) for key in "abc"},
+                     "step_count": torch.full((2, 1), t)}, batch_size=[2])
+    worst = WorstCaseReward(members)._call(td.clone())["reward"]
+    each = torch.stack([m.score(td[m.in_key], td["step_count"]) for m in members])
+    assert (worst <= each).all()
+    assert ((worst == each).any(0)).all()
+
+
+def test_worst_case_relabels_replay_samples_and_declares_the_reward():
+    members = list(two_members())
+    steps = TensorDict(a=torch.zeros(2, 2), b=torch.zeros(2, 2),
+                       step_count=torch.tensor([[1], [2]]), batch_size=[2])
+    sample = WorstCaseReward(members)(TensorDict(next=steps, batch_size=[2]))
+    assert sample["next", "reward"].squeeze(-1).tolist() == [-5.0, -10.0]
+    env = TransformedEnv(make_env(), Compose(
+        StepCounter(),
+        ATNetEmbedding(ATNet(backbone="small", image_size=SIZE).eval(), out_keys=["a"],
+                       keep_pixels=True),
+        ATNetEmbedding(ATNet(backbone="small", image_size=SIZE).eval(), out_keys=["b"]),
+        WorstCaseReward([ExpertAlignmentReward(torch.randn(4, 32), in_key=key) for key in "ab"]),
+    ))
+    check_env_specs(env, seed=0)
+    assert env.reward_spec.shape == (1,) and env.reward_spec.dtype == torch.float32
+
+
+@pytest.mark.parametrize("members, match", [
+    (lambda: [ExpertAlignmentReward(EXPERT)], "at least two"),
+    (lambda: [ExpertAlignmentReward(EXPERT), torch.nn.Identity()], "at least two"),
+    (lambda: [ExpertAlignmentReward(EXPERT), ExpertAlignmentReward(EXPERT)], "distinct"),
+    (lambda: [ExpertAlignmentReward(EXPERT, in_key="a"),
+              ExpertAlignmentReward(EXPERT, in_key="b", step_key="t")], "one step counter"),
+])
+def test_worst_case_refuses_bad_members(members, match):
+    with pytest.raises(ValueError, match=match):
+        WorstCaseReward(members())
+
+
+def test_worst_case_names_a_missing_member_entry():
+    td = TensorDict(a=torch.zeros(1, 2), step_count=torch.tensor([[1]]), batch_size=[1])
+    with pytest.raises(KeyError, match="'b' not found"):
+        WorstCaseReward(list(two_members()))._call(td)

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.data import TensorDictReplayBuffer
@@ -30,7 +31,12 @@ from atnet_rl.agents.imitation_env import (
     view_keys,
 )
 from atnet_rl.agents.refresh import EmbeddingRefresh
-from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, alignment_target
+from atnet_rl.agents.reward_sources import (
+    ENSEMBLE_KEY_PREFIX,
+    REWARD_EMBEDDING_KEY,
+    AlignmentTarget,
+    alignment_target,
+)
 from atnet_rl.agents.selection import ViewReturn
 from atnet_rl.data import open_split
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
@@ -66,6 +72,8 @@ def make_envs(
 
     With ``refresh.every_frames`` set, the reward embeds with a copy of the net (the one a
     refresh trains) and the train env keeps its pixels and renders ``refresh.camera`` too.
+    With ``reward.ensemble``, both envs pay the worst case of the net's reward and each
+    member's (:func:`make_reward_ensemble`).
     """
     net = load_embedding_net(embedding_checkpoint).eval()
     refresh = cfg.refresh.every_frames is not None
@@ -83,6 +91,7 @@ def make_envs(
         terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize, reward_cameras=cameras,
+        reward_ensemble=make_reward_ensemble(cfg.reward.ensemble, expert),
     )
     workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
     if cfg.collector.backend == "single":
@@ -103,6 +112,20 @@ def make_envs(
                              reward_net=reward_net, extra_cameras=tuple(cfg.eval.select_cameras),
                              **common)
     return Envs(net, train_env, eval_env, reward_net)
+
+
+def make_reward_ensemble(
+    paths: list[str], expert: ExpertVideo
+) -> tuple[tuple[EmbeddingNet, AlignmentTarget], ...]:
+    """Each ``reward.ensemble`` checkpoint's net and its embedding of the expert video, on
+    entry ``ENSEMBLE_KEY_PREFIX + k`` (checked by ``stages.check_reward_ensemble``)."""
+    members = []
+    for k, path in enumerate(paths):
+        with torch.random.fork_rng():  # building a net draws its initial weights: keep the
+            net = load_embedding_net(Path(path)).eval()  # run's draws those of a plain run
+        target = alignment_target("embedding", expert, ATNetEmbedding(net))
+        members.append((net, dataclasses.replace(target, key=f"{ENSEMBLE_KEY_PREFIX}{k}")))
+    return tuple(members)
 
 
 def make_selection(cfg: DictConfig, envs: Envs, expert: ExpertVideo) -> dict[str, ViewReturn]:

@@ -15,6 +15,9 @@ One env step, in order::
        CatTensors]             (atnet_embedding, those) -> "reward_embedding" (reward_cameras)
       TimeFeature(N),          "time_feature" = t / N          (state.time_feature=true)
       ExpertAlignmentReward,   "reward" = -||x(t) - X_expert(t)||, x the reward source's entry
+                               [WorstCaseReward of it and one per reward_ensemble member, each
+                               member's embedding made by its own ATNetEmbedding before the
+                               state's; min_k R^k_t]
       CatTensors,              (embedding, joint_pos, joint_vel[, time_feature]) -> "observation"
       RewardSum))              "episode_reward"
 
@@ -60,7 +63,12 @@ from torchrl.envs.gym_like import default_info_dict_reader
 
 from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
 from atnet_rl.nets import EmbeddingNet, check_image_size, load_embedding_net
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
+from atnet_rl.transforms import (
+    ATNetEmbedding,
+    ExpertAlignmentReward,
+    TimeFeature,
+    WorstCaseReward,
+)
 
 EMBEDDING_KEY = "atnet_embedding"
 TIME_KEY = "time_feature"
@@ -228,6 +236,7 @@ def make_pour_env(
     reward_normalize: bool = False,
     reward_cameras: tuple[str, ...] = (),
     reward_net: EmbeddingNet | None = None,
+    reward_ensemble: tuple[tuple[EmbeddingNet, AlignmentTarget], ...] = (),
     extra_cameras: tuple[str, ...] = (),
 ) -> TransformedEnv:
     """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
@@ -258,6 +267,10 @@ def make_pour_env(
             pixels for the reward alone (into ``REWARD_EMBEDDING_KEY``; ``target`` must be on
             it), while ``embedding`` stays the state's: the DDPG recipe's ``refresh`` trains it
             during RL.
+        reward_ensemble (tuple of (EmbeddingNet, AlignmentTarget)): other embeddings of the
+            policy camera, each with its expert trajectory on its own entry; the reward is then
+            the worst case of ``target``'s and theirs (:class:`WorstCaseReward`, the DDPG
+            recipe's ``reward.ensemble``). Their entries do not leave the env.
         extra_cameras (tuple of str): cameras rendered into ``pixels_<camera>`` each step and
             passed through unembedded (the refresh's second view).
 
@@ -273,6 +286,13 @@ def make_pour_env(
     if reward_net is not None and target.key != REWARD_EMBEDDING_KEY:
         raise ValueError(f"a reward_net needs a target on {REWARD_EMBEDDING_KEY!r}, got "
                          f"one on {target.key!r}")
+    reward_ensemble = tuple(reward_ensemble)
+    if reward_ensemble and (reward_cameras or reward_net is not None):
+        raise ValueError("a reward_ensemble cannot be combined with reward_cameras or a reward_net")
+    member_keys = [member.key for _, member in reward_ensemble]
+    if len({target.key, *member_keys}) != len(member_keys) + 1:
+        raise ValueError(f"the reward_ensemble's entries {member_keys} must be distinct and "
+                         f"differ from the target's {target.key!r}")
     if reward_cameras and target.key != REWARD_EMBEDDING_KEY:
         raise ValueError(
             f"reward cameras {list(reward_cameras)} need a target on {REWARD_EMBEDDING_KEY!r} "
@@ -305,22 +325,26 @@ def make_pour_env(
     ] if reward_cameras else []
     refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True)
                  ] if reward_net is not None else []
+    members = [ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True)
+               for net, member in reward_ensemble]
+    rule = dict(scale=reward_scale, window=reward_window, normalize=reward_normalize)
+    reward = ExpertAlignmentReward(target.trajectory, in_key=target.key, weights=target.weights,
+                                   **rule)
+    if reward_ensemble:
+        reward = WorstCaseReward([reward, *[
+            ExpertAlignmentReward(member.trajectory, in_key=member.key, **rule)
+            for _, member in reward_ensemble]])
     transforms = Compose(
         InitTracker(),
         StepCounter(max_episode_steps),
         *refreshed,
+        *members,
         embedding,
         *views,
         *([TimeFeature(max_episode_steps, out_key=TIME_KEY, frequencies=time_frequencies)]
           if time_feature else []),
-        ExpertAlignmentReward(
-            target.trajectory,
-            in_key=target.key,
-            scale=reward_scale,
-            window=reward_window,
-            normalize=reward_normalize,
-            weights=target.weights,
-        ),
+        reward,
+        *([ExcludeTransform(*member_keys)] if member_keys else []),
         CatTensors(list(state_keys(time_feature, target.key)), out_key="observation",
                    del_keys=False),
         RewardSum(),

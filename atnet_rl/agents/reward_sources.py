@@ -45,6 +45,8 @@ REWARD_SOURCES = ("embedding", "joints", "state")
 SOURCE_KEYS = {"embedding": "atnet_embedding", "joints": "joint_pos", "state": "task_state"}
 # The embedding with reward cameras: the policy camera's, then each reward camera's, concatenated.
 REWARD_EMBEDDING_KEY = "reward_embedding"
+# The embedding of ensemble member k (reward.ensemble) is "ensemble_embedding_<k>".
+ENSEMBLE_KEY_PREFIX = "ensemble_embedding_"
 
 
 @dataclass(frozen=True)

@@ -84,6 +84,7 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
                        cfg.reward.source, cfg.expert.video is not None)
     check_select_cameras(cfg)
     check_refresh(cfg)
+    check_reward_ensemble(cfg, [embedding_source(cfg, name) for name in architectures])
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
     if cfg.env.layout == "expert" and cfg.expert.video is not None:
@@ -244,6 +245,43 @@ def check_refresh(cfg: DictConfig) -> None:
             raise ConfigError(f"refresh.{key} must be >= 1, got {r[key]}")
     if not r.lr > 0:
         raise ConfigError(f"refresh.lr must be positive, got {r.lr}")
+
+
+def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> None:
+    """Raises unless every ``reward.ensemble`` entry is an embedding checkpoint, other than the
+    run's own (``own``) and each other, that can embed the env's policy camera, in a run whose
+    reward is the policy camera's embedding (:class:`ConfigError`, or the checkpoint's
+    :class:`EmbeddingMismatchError` / :class:`~atnet_rl.nets.ImageSizeError`)."""
+    paths = [Path(p) for p in cfg.reward.ensemble]
+    if not paths:
+        return
+    if (cfg.reward.source != "embedding" or list(cfg.reward.cameras) or cfg.compare
+            or cfg.refresh.every_frames is not None):
+        raise ConfigError(
+            "reward.ensemble takes the worst case of the policy camera's embedding rewards: it "
+            "needs reward.source=embedding, reward.cameras=[], refresh.every_frames=null and "
+            f"compare=false, got reward.source={cfg.reward.source}, reward.cameras="
+            f"{list(cfg.reward.cameras)}, refresh.every_frames={cfg.refresh.every_frames}, "
+            f"compare={cfg.compare}"
+        )
+    if cfg.collector.backend != "single":
+        raise ConfigError("reward.ensemble embeds in this process, where only "
+                          f"collector.backend=single runs the env; got {cfg.collector.backend}")
+    resolved = [p.resolve() for p in paths]
+    mine = {p.resolve() for p in own if p is not None}
+    repeated = sorted({str(p) for p, r in zip(paths, resolved, strict=True)
+                       if resolved.count(r) > 1 or r in mine})
+    if repeated:
+        raise ConfigError(f"reward.ensemble={[str(p) for p in paths]} repeats {repeated} (the "
+                          "run's own embedding is a member already)")
+    for path in paths:
+        if not path.is_file():
+            raise FileNotFoundError(f"reward.ensemble: {path} does not exist")
+        checkpoint = read_checkpoint(path)
+        net = load_embedding_net(checkpoint)
+        check_image_size(net.image_size, cfg.env.image_size,
+                         f"the env camera (reward.ensemble checkpoint {path})", "env.image_size")
+        check_cameras(checkpoint, cfg.env.policy_camera, str(path))
 
 
 def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source: str,

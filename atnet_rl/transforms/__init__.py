@@ -2,7 +2,12 @@
 the reward."""
 
 from atnet_rl.transforms.embedding import ATNetEmbedding
-from atnet_rl.transforms.expert_reward import ExpertAlignmentReward, embed_trajectory
+from atnet_rl.transforms.expert_reward import (
+    ExpertAlignmentReward,
+    WorstCaseReward,
+    embed_trajectory,
+)
 from atnet_rl.transforms.time_feature import TimeFeature
 
-__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "TimeFeature", "embed_trajectory"]
+__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "TimeFeature", "WorstCaseReward",
+           "embed_trajectory"]

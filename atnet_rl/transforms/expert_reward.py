@@ -204,7 +204,9 @@ class ExpertAlignmentReward(Transform):
         reward.video_timing = timing
         return reward
 
-    def _reward(self, embedding: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
+    def score(self, embedding: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
+        """The reward ``[*B, 1]`` of embeddings ``[*B, D]`` at step counts ``[*B, 1]`` (or
+        ``[*B]``), outside any tensordict."""
         steps, width = self.expert.shape
         if embedding.shape[-1] != width:
             raise ValueError(
@@ -243,7 +245,7 @@ class ExpertAlignmentReward(Transform):
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         embedding = self._get(next_tensordict, self.in_key, "")
         step_count = self._get(next_tensordict, self.step_key, "")
-        return next_tensordict.set(self.out_key, self._reward(embedding, step_count))
+        return next_tensordict.set(self.out_key, self.score(embedding, step_count))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Relabels a replay sample from ``("next", in_key)`` and ``("next", step_key)``."""
@@ -256,7 +258,7 @@ class ExpertAlignmentReward(Transform):
             )
         embedding = self._get(next_tensordict, self.in_key, "'next', ")
         step_count = self._get(next_tensordict, self.step_key, "'next', ")
-        next_tensordict.set(self.out_key, self._reward(embedding, step_count))
+        next_tensordict.set(self.out_key, self.score(embedding, step_count))
         return tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -295,3 +297,89 @@ class ExpertAlignmentReward(Transform):
             f"out_key={self.out_key!r}, scale={self.scale}, window={self.window}, "
             f"normalize={self.normalize})"
         )
+
+
+class WorstCaseReward(Transform):
+    """The most pessimistic of several expert-alignment rewards: ``R_t = min_k R^k_t``.
+
+    An agent trained on one learned embedding's reward finds poses that the embedding maps next
+    to the expert's frames without doing the task (reward hacking). Embeddings trained on other
+    data are fooled by other poses, so the worst case of several is paid only for what fools all
+    of them at once: the worst-case optimisation of reward-model ensembles (Coste et al. 2023,
+    "Reward Model Ensembles Help Mitigate Overoptimization"). Each member keeps its own embedding
+    entry, expert trajectory and rule; with ``normalize=True`` every member is in units of its
+    own expert step, so the members' rewards compare whatever their embeddings' scales.
+
+    In a :class:`~torchrl.envs.TransformedEnv` it stands where one
+    :class:`ExpertAlignmentReward` would, after the step counter and every member's embedding
+    transform; the reward is written at step only, into ``out_key`` (the members' own
+    ``out_key`` is not used). :meth:`forward` relabels replay-buffer samples as the members do.
+
+    Args:
+        members (sequence of ExpertAlignmentReward): at least two, with distinct ``in_key``
+            and one ``step_key``.
+        out_key (NestedKey): the reward entry. Defaults to ``"reward"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> a = ExpertAlignmentReward(torch.tensor([[0.0], [1.0]]), in_key="a")
+        >>> b = ExpertAlignmentReward(torch.tensor([[0.0], [3.0]]), in_key="b")
+        >>> step = TensorDict(a=torch.zeros(1), b=torch.zeros(1), step_count=torch.tensor([1]))
+        >>> WorstCaseReward([a, b])(TensorDict(next=step))["next", "reward"]
+        tensor([-3.])
+    """
+
+    def __init__(self, members: list[ExpertAlignmentReward], out_key: NestedKey = "reward"):
+        members = list(members)
+        if len(members) < 2 or not all(isinstance(m, ExpertAlignmentReward) for m in members):
+            raise ValueError("WorstCaseReward needs at least two ExpertAlignmentReward members; "
+                             f"got {[type(m).__name__ for m in members]}")
+        embedding_keys = [m.in_key for m in members]
+        if len(set(embedding_keys)) != len(embedding_keys):
+            raise ValueError(f"the members must read distinct embedding entries; got "
+                             f"{embedding_keys}")
+        step_keys = {m.step_key for m in members}
+        if len(step_keys) != 1:
+            raise ValueError(f"the members must read one step counter; got {sorted(step_keys)}")
+        super().__init__(in_keys=[*embedding_keys, members[0].step_key], out_keys=[out_key])
+        self.members = torch.nn.ModuleList(members)
+        self.out_key = self.out_keys[0]
+
+    def _worst(self, next_tensordict: TensorDictBase, where: str) -> torch.Tensor:
+        rewards = [
+            m.score(m._get(next_tensordict, m.in_key, where),
+                      m._get(next_tensordict, m.step_key, where))
+            for m in self.members
+        ]
+        return torch.stack(rewards).amin(0)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict.set(self.out_key, self._worst(next_tensordict, ""))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Relabels a replay sample from each member's ``("next", in_key)`` and the step."""
+        next_tensordict = tensordict.get("next", None)
+        if not isinstance(next_tensordict, TensorDictBase):
+            raise KeyError(
+                f"{type(self).__name__}: the sample has no 'next' entry (keys present: "
+                f"{sorted(map(str, tensordict.keys()))})"
+            )
+        next_tensordict.set(self.out_key, self._worst(next_tensordict, "'next', "))
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for member in self.members:
+            member.transform_observation_spec(observation_spec)
+        return observation_spec
+
+    def transform_reward_spec(self, reward_spec: Composite) -> Composite:
+        reward_spec = reward_spec.clone()
+        reward_spec[self.out_key] = Unbounded(
+            shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
+        )
+        return reward_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(members={[m.in_key for m in self.members]}, " \
+               f"out_key={self.out_key!r})"
