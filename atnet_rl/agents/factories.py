@@ -121,8 +121,9 @@ def make_reward_ensemble(
     entry ``ENSEMBLE_KEY_PREFIX + k`` (checked by ``stages.check_reward_ensemble``)."""
     members = []
     for k, path in enumerate(paths):
-        with torch.random.fork_rng():  # building a net draws its initial weights: keep the
-            net = load_embedding_net(Path(path)).eval()  # run's draws those of a plain run
+        # building a net draws its initial weights: the run draws what a plain run draws
+        with torch.random.fork_rng():
+            net = load_embedding_net(Path(path)).eval()
         target = alignment_target("embedding", expert, ATNetEmbedding(net))
         members.append((net, dataclasses.replace(target, key=f"{ENSEMBLE_KEY_PREFIX}{k}")))
     return tuple(members)
