@@ -61,6 +61,7 @@ from atnet_rl.agents.stages import (
     checkpoint_seeds,
     dataset_seeds,
     embedding_source,
+    ensemble_sources,
     ensure_demos,
     ensure_embedding,
     ensure_expert,
@@ -89,19 +90,19 @@ def train_ddpg(
     np.random.seed(cfg.seed)
     checkpoint, progress, best = TrainingCheckpoint(run_dir), Progress(), BestActor()
     first_episode = 0
-    embedding_digest = "+".join(file_digest(Path(p))
-                                for p in [embedding_checkpoint, *cfg.reward.ensemble])
+    ensemble = ensemble_sources(cfg)
+    embedding_digest = "+".join(file_digest(p) for p in [embedding_checkpoint, *ensemble])
     if checkpoint.exists():  # the episode count fixes the next episodes' seeds
         stored = checkpoint.peek()
         if stored.get("embedding_digest", embedding_digest) != embedding_digest:
             raise ConfigError(
                 f"{checkpoint.path} was trained with another embedding than {embedding_checkpoint}"
-                + (f" with reward.ensemble={list(cfg.reward.ensemble)}" if cfg.reward.ensemble
+                + (f" with the reward ensemble {[str(p) for p in ensemble]}" if ensemble
                    else "")
                 + " (its states and rewards would not match): use another run.name"
             )
         first_episode = len(stored["progress"]["episodes"])
-    envs = make_envs(cfg, embedding_checkpoint, expert, first_episode)
+    envs = make_envs(cfg, embedding_checkpoint, expert, first_episode, ensemble)
     net, train_env, eval_env = envs.net, envs.train, envs.eval
     refresh = make_refresh(cfg, envs, expert, dataset, ROOT / cfg.embedding.config_dir,
                            architecture)
@@ -246,7 +247,7 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     sources = {name: embedding_source(cfg, name) for name in architectures}
     dataset = None
     demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources.values() if s is not None),
-                             *(checkpoint_seeds(Path(p)) for p in cfg.reward.ensemble))
+                             *(checkpoint_seeds(p) for p in ensemble_sources(cfg)))
     if None in sources.values() or cfg.refresh.every_frames is not None:
         with stages.stage("demos"):
             dataset = ensure_demos(cfg)

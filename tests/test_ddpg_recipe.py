@@ -39,10 +39,11 @@ from atnet_rl.agents.stages import (
     EmbeddingMismatchError,
     check_inputs,
     embedding_source,
+    ensemble_sources,
     ensure_expert,
     trainer_overrides,
 )
-from atnet_rl.assets import shipped_checkpoint
+from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import MultiViewVideos, write_demo
 from atnet_rl.files import torch_save
@@ -204,7 +205,7 @@ def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path)
         [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=ens", trained,
                                             f"reward.ensemble=[{other}]")],
         capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
-    assert refused.returncode != 0 and "with reward.ensemble=" in refused.stderr
+    assert refused.returncode != 0 and "with the reward ensemble" in refused.stderr
 
 
 def test_compare_mode_runs_both_embeddings(shared, tmp_path):
@@ -360,8 +361,32 @@ def test_the_shipped_embedding_fits_the_default_env():
     checkpoint = read_checkpoint(path)
     assert cfg.env.policy_camera in checkpoint["cameras"] and cfg.expert.seed not in set(
         checkpoint["demo_seeds"])
-    check_inputs(cfg, ["atnet"])  # the default run's checks pass with it
+    check_inputs(cfg, ["atnet"])  # the default run's checks pass with it and its ensemble
     assert path.stat().st_size < 8 * 2**20  # a few MB in the repository
+    members = ensemble_sources(cfg)
+    assert members == shipped_ensemble() and len(members) == 2
+    for member in members:
+        assert load_embedding_net(member).image_size == 64 and member.stat().st_size < 8 * 2**20
+        checkpoint = read_checkpoint(member)
+        assert cfg.env.policy_camera in checkpoint["cameras"]
+        assert cfg.expert.seed not in set(checkpoint["demo_seeds"])
+
+
+@pytest.mark.parametrize(("overrides", "members"), [
+    ([], "shipped"),
+    (["reward.ensemble=[]"], []),
+    (["reward.ensemble=[a.pt,b.pt]"], [Path("a.pt"), Path("b.pt")]),
+    (["embedding.train=true"], []),
+    (["embedding.checkpoints.atnet=mine.pt"], []),
+    (["reward.source=joints"], []),
+    (["compare=true"], []),
+    (["reward.cameras=[third_person_3]"], []),
+    (["refresh.every_frames=4000"], []),
+    (["collector.backend=multi_sync", "collector.num_collectors=2"], []),
+])
+def test_the_shipped_ensemble_joins_only_the_shipped_embeddings_reward(overrides, members):
+    cfg = load_config(CONFIG, overrides, schema=DDPGConfig)
+    assert ensemble_sources(cfg) == (shipped_ensemble() if members == "shipped" else members)
 
 
 def test_the_shipped_embedding_at_another_image_size_says_to_train_one(tmp_path):

@@ -105,7 +105,7 @@ class ExpertConfig:
 class RewardConfig:
     source: str = MISSING
     cameras: list[str] = MISSING
-    ensemble: list[str] = MISSING
+    ensemble: list[str] | None = MISSING
     scale: float = MISSING
     window: int = MISSING
     normalize: bool = MISSING

@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,7 +58,8 @@ class Envs:
 
 
 def make_envs(
-    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0
+    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0,
+    ensemble: Sequence[Path] = (),
 ) -> Envs:
     """The embedding net, the train env and the eval env (pixels kept for the video).
 
@@ -72,8 +73,8 @@ def make_envs(
 
     With ``refresh.every_frames`` set, the reward embeds with a copy of the net (the one a
     refresh trains) and the train env keeps its pixels and renders ``refresh.camera`` too.
-    With ``reward.ensemble``, both envs pay the worst case of the net's reward and each
-    member's (:func:`make_reward_ensemble`).
+    With ``ensemble`` (the members ``stages.ensemble_sources`` names), both envs pay the worst
+    case of the net's reward and each member's (:func:`make_reward_ensemble`).
     """
     net = load_embedding_net(embedding_checkpoint).eval()
     refresh = cfg.refresh.every_frames is not None
@@ -91,7 +92,7 @@ def make_envs(
         terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize, reward_cameras=cameras,
-        reward_ensemble=make_reward_ensemble(cfg.reward.ensemble, expert),
+        reward_ensemble=make_reward_ensemble(ensemble, expert),
     )
     workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
     if cfg.collector.backend == "single":
@@ -115,9 +116,9 @@ def make_envs(
 
 
 def make_reward_ensemble(
-    paths: list[str], expert: ExpertVideo
+    paths: Sequence[Path], expert: ExpertVideo
 ) -> tuple[tuple[EmbeddingNet, AlignmentTarget], ...]:
-    """Each ``reward.ensemble`` checkpoint's net and its embedding of the expert video, on
+    """Each reward-ensemble checkpoint's net and its embedding of the expert video, on
     entry ``ENSEMBLE_KEY_PREFIX + k`` (checked by ``stages.check_reward_ensemble``)."""
     members = []
     for k, path in enumerate(paths):

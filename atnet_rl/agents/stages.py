@@ -19,7 +19,7 @@ from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_
 from atnet_rl.agents.factories import make_cluster
 from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
-from atnet_rl.assets import shipped_checkpoint
+from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
 from atnet_rl.config import ConfigError
 from atnet_rl.nets import (
     EmbeddingNet,
@@ -84,7 +84,6 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
                        cfg.reward.source, cfg.expert.video is not None)
     check_select_cameras(cfg)
     check_refresh(cfg)
-    check_reward_ensemble(cfg, [embedding_source(cfg, name) for name in architectures])
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
     if cfg.env.layout == "expert" and cfg.expert.video is not None:
@@ -128,6 +127,7 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
                 raise
             raise type(err)(f"{err} (the shipped {name} embedding; embedding.train=true trains "
                             "one for this env instead)") from None
+    check_reward_ensemble(cfg, [embedding_source(cfg, name) for name in architectures])
     if cfg.expert.video is None:
         return None
     if cfg.expert.fps is not None and not cfg.expert.fps > 0:
@@ -247,12 +247,28 @@ def check_refresh(cfg: DictConfig) -> None:
         raise ConfigError(f"refresh.lr must be positive, got {r.lr}")
 
 
+def ensemble_sources(cfg: DictConfig) -> list[Path]:
+    """The reward ensemble's members: ``reward.ensemble``'s checkpoints, or with ``null`` the
+    shipped members (:func:`atnet_rl.assets.shipped_ensemble`) where the run's reward is the
+    shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, no reward
+    cameras, refresh or ``compare``, one collecting process), and none otherwise."""
+    if cfg.reward.ensemble is not None:
+        return [Path(p) for p in cfg.reward.ensemble]
+    shipped = (cfg.reward.source == "embedding" and not cfg.compare
+               and cfg.embedding.architecture == "atnet"
+               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet")
+               and not list(cfg.reward.cameras) and cfg.refresh.every_frames is None
+               and cfg.collector.backend == "single")
+    return shipped_ensemble() if shipped else []
+
+
 def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> None:
-    """Raises unless every ``reward.ensemble`` entry is an embedding checkpoint, other than the
-    run's own (``own``) and each other, that can embed the env's policy camera, in a run whose
-    reward is the policy camera's embedding (:class:`ConfigError`, or the checkpoint's
-    :class:`EmbeddingMismatchError` / :class:`~atnet_rl.nets.ImageSizeError`)."""
-    paths = [Path(p) for p in cfg.reward.ensemble]
+    """Raises unless every member of the reward ensemble (:func:`ensemble_sources`) is an
+    embedding checkpoint, other than the run's own (``own``) and each other, that can embed the
+    env's policy camera, in a run whose reward is the policy camera's embedding
+    (:class:`ConfigError`, or the checkpoint's :class:`EmbeddingMismatchError` /
+    :class:`~atnet_rl.nets.ImageSizeError`)."""
+    paths = ensemble_sources(cfg)
     if not paths:
         return
     if (cfg.reward.source != "embedding" or list(cfg.reward.cameras) or cfg.compare

@@ -2,8 +2,10 @@
 RL instead of training an embedding first.
 
 ``SHIPPED`` names, per architecture of the DDPG recipe (``embedding.architecture``), the file in
-this folder; docs/results.md ("The shipped embedding") gives the command and data that reproduce
-each one. Each holds the net (``config``, ``state_dict``) and what it was trained on (``cameras``,
+this folder, and ``SHIPPED_ENSEMBLE`` the members of the default run's reward ensemble
+(``reward.ensemble``: the worst case of the shipped embedding's reward and theirs);
+docs/results.md ("The shipped embedding") gives the command and data that reproduce each one.
+Each holds the net (``config``, ``state_dict``) and what it was trained on (``cameras``,
 ``demo_seeds``, ``train_config``), without optimizer state.
 
 Examples:
@@ -12,6 +14,8 @@ Examples:
     'atnet_pour_64px.pt'
     >>> shipped_checkpoint("resnet") is None
     True
+    >>> [path.name for path in shipped_ensemble()]
+    ['atnet_pour_64px_outcomes.pt', 'atnet_pour_64px_agents_r2.pt']
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from atnet_rl.nets import load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 
 SHIPPED = {"atnet": "atnet_pour_64px.pt"}
+SHIPPED_ENSEMBLE = ("atnet_pour_64px_outcomes.pt", "atnet_pour_64px_agents_r2.pt")
 FOLDER = Path(__file__).parent
 
 # What a shipped file keeps of a trainer's checkpoint (atnet_rl.train); the rest (optimizer,
@@ -35,6 +40,11 @@ def shipped_checkpoint(architecture: str) -> Path | None:
     """The shipped checkpoint of ``architecture`` (``"atnet"``, ``"tcn"``), None if none ships."""
     name = SHIPPED.get(architecture)
     return FOLDER / name if name is not None else None
+
+
+def shipped_ensemble() -> list[Path]:
+    """The shipped reward-ensemble members, in ``reward.ensemble`` order."""
+    return [FOLDER / name for name in SHIPPED_ENSEMBLE]
 
 
 def ship(source: str | Path, architecture: str, target: str | Path | None = None) -> Path:

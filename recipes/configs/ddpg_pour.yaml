@@ -79,9 +79,12 @@ reward:
   cameras: []               # other seen cameras whose view also enters the embedding reward (beyond the paper):
                             # R_t = -||(e_t, e^c_t, ...) - (E_t, E^c_t, ...)||, the expert recorded from each;
                             # the state keeps the policy camera only. Needs a recorded expert
-  ensemble: []              # other embedding checkpoints (beyond the paper): R_t = min over the run's embedding
+  ensemble: null            # other embedding checkpoints (beyond the paper): R_t = min over the run's embedding
                             # and these of each one's reward of the policy camera, so a pose is paid only as
-                            # much as the embedding it fools least says (reward hacking needs to fool all)
+                            # much as the embedding it fools least says (reward hacking must fool them all).
+                            # null: the shipped members (atnet_rl.assets.SHIPPED_ENSEMBLE) where the reward is
+                            # the shipped embedding's alone (no reward.cameras, refresh, compare; backend
+                            # single), none otherwise; []: none, the paper's reward
   scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)||; 0.1 keeps the critic's targets
                             # O(100): measured, at 1.0 the default run's reward collapsed near episode 230
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
