@@ -82,11 +82,12 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
     ]  # fmt: skip
 
 
-def run_recipe(*overrides: str) -> subprocess.CompletedProcess:
+def run_recipe(*overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    """The recipe as a user runs it; with ``check``, it must succeed."""
     env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
     result = subprocess.run([sys.executable, str(RECIPE), *overrides], capture_output=True,
                             text=True, env=env, cwd=ROOT, timeout=600)
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert not check or result.returncode == 0, result.stderr[-3000:]
     return result
 
 
@@ -179,11 +180,8 @@ def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp
     # the same run name with another embedding: refused, the run is left as it was
     other = tmp_path / "other.pt"
     ATNet(backbone="small", image_size=32).save(other)
-    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
-    refused = subprocess.run(
-        [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=c", joints,
-                                            f"embedding.checkpoints.atnet={other}")],
-        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=c", joints,
+                               f"embedding.checkpoints.atnet={other}"), check=False)
     assert refused.returncode != 0 and "trained with another embedding" in refused.stderr
     assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
 
@@ -200,11 +198,8 @@ def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path)
     run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained, f"reward.ensemble=[{copy}]"))
     assert eval_numbers(tmp_path / "ens") == eval_numbers(tmp_path / "plain")
     other = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
-    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
-    refused = subprocess.run(
-        [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=ens", trained,
-                                            f"reward.ensemble=[{other}]")],
-        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained,
+                               f"reward.ensemble=[{other}]"), check=False)
     assert refused.returncode != 0 and "with the reward ensemble" in refused.stderr
 
 

@@ -33,6 +33,28 @@ def embed_trajectory(frames: torch.Tensor | np.ndarray, embedding: ATNetEmbeddin
         return torch.cat([embedding.embed(chunk) for chunk in frames.split(_EMBED_CHUNK)]).cpu()
 
 
+def _declare_reward(reward_spec: Composite, key: NestedKey) -> Composite:
+    """``reward_spec`` with ``key`` declared as ``Unbounded(float32, [*batch, 1])``."""
+    reward_spec = reward_spec.clone()
+    reward_spec[key] = Unbounded(
+        shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
+    )
+    return reward_spec
+
+
+def _next_of(tensordict: TensorDictBase, transform: Transform,
+            reads: list[NestedKey]) -> TensorDictBase:
+    """The ``"next"`` entry of a replay sample that ``transform`` relabels from ``reads``."""
+    next_tensordict = tensordict.get("next", None)
+    if not isinstance(next_tensordict, TensorDictBase):
+        raise KeyError(
+            f"{type(transform).__name__}: the sample has no 'next' entry (keys present: "
+            f"{sorted(map(str, tensordict.keys()))}); relabelling reads "
+            + " and ".join(f"('next', {key!r})" for key in reads)
+        )
+    return next_tensordict
+
+
 class ExpertAlignmentReward(Transform):
     """Rewards the agent for looking like the expert video at the same time step.
 
@@ -249,13 +271,7 @@ class ExpertAlignmentReward(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Relabels a replay sample from ``("next", in_key)`` and ``("next", step_key)``."""
-        next_tensordict = tensordict.get("next", None)
-        if not isinstance(next_tensordict, TensorDictBase):
-            raise KeyError(
-                f"{type(self).__name__}: the sample has no 'next' entry (keys present: "
-                f"{sorted(map(str, tensordict.keys()))}); relabelling reads ('next', "
-                f"{self.in_key!r}) and ('next', {self.step_key!r})"
-            )
+        next_tensordict = _next_of(tensordict, self, [self.in_key, self.step_key])
         embedding = self._get(next_tensordict, self.in_key, "'next', ")
         step_count = self._get(next_tensordict, self.step_key, "'next', ")
         next_tensordict.set(self.out_key, self.score(embedding, step_count))
@@ -284,11 +300,7 @@ class ExpertAlignmentReward(Transform):
         return observation_spec
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:
-        reward_spec = reward_spec.clone()
-        reward_spec[self.out_key] = Unbounded(
-            shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
-        )
-        return reward_spec
+        return _declare_reward(reward_spec, self.out_key)
 
     def __repr__(self) -> str:
         return (
@@ -359,12 +371,7 @@ class WorstCaseReward(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Relabels a replay sample from each member's ``("next", in_key)`` and the step."""
-        next_tensordict = tensordict.get("next", None)
-        if not isinstance(next_tensordict, TensorDictBase):
-            raise KeyError(
-                f"{type(self).__name__}: the sample has no 'next' entry (keys present: "
-                f"{sorted(map(str, tensordict.keys()))})"
-            )
+        next_tensordict = _next_of(tensordict, self, self.in_keys)
         next_tensordict.set(self.out_key, self._worst(next_tensordict, "'next', "))
         return tensordict
 
@@ -374,11 +381,7 @@ class WorstCaseReward(Transform):
         return observation_spec
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:
-        reward_spec = reward_spec.clone()
-        reward_spec[self.out_key] = Unbounded(
-            shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
-        )
-        return reward_spec
+        return _declare_reward(reward_spec, self.out_key)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(members={[m.in_key for m in self.members]}, " \
