@@ -359,11 +359,8 @@ class WorstCaseReward(Transform):
         self.out_key = self.out_keys[0]
 
     def _worst(self, next_tensordict: TensorDictBase, where: str) -> torch.Tensor:
-        rewards = [
-            m.score(m._get(next_tensordict, m.in_key, where),
-                      m._get(next_tensordict, m.step_key, where))
-            for m in self.members
-        ]
+        rewards = [m.score(m._get(next_tensordict, m.in_key, where),
+                           m._get(next_tensordict, m.step_key, where)) for m in self.members]
         return torch.stack(rewards).amin(0)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -384,5 +381,5 @@ class WorstCaseReward(Transform):
         return _declare_reward(reward_spec, self.out_key)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(members={[m.in_key for m in self.members]}, " \
-               f"out_key={self.out_key!r})"
+        keys = [m.in_key for m in self.members]
+        return f"{type(self).__name__}(members={keys}, out_key={self.out_key!r})"
