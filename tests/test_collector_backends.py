@@ -1,11 +1,13 @@
 """``collector.backend``: the recipe on TorchRL's MultiSyncCollector and on its RayCollector (a
 local Ray cluster that the test starts and stops), the learner's weights in the collector
-workers, a resumed ``multi_sync`` run, and the backend's input checks before any work.
+workers, a resumed ``multi_sync`` run, a collector process's reward ensemble, and the backend's
+input checks before any work.
 
 Every run collects two 24-frame batches with two collector processes (one 12-step episode each
 per batch), so ``check_outputs`` of the recipe's own tests holds for every backend.
 """
 
+import pickle
 import socket
 import sys
 from pathlib import Path
@@ -14,6 +16,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from test_ddpg_recipe import CONFIG, ROOT, STEPS, check_outputs, eval_numbers, run_recipe, tiny
+from torchrl.envs.utils import step_mdp
 
 from atnet_rl.agents import (
     NOT_FOR_BUFFER,
@@ -26,6 +29,8 @@ from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import make_agent, make_buffer, make_cluster, make_envs
 from atnet_rl.agents.stages import check_inputs, dataset_seeds, ensure_embedding, ensure_expert
 from atnet_rl.config import ConfigError, load_config
+from atnet_rl.files import torch_save
+from atnet_rl.nets import ATNet
 
 BATCH = 2 * STEPS
 TWO_COLLECTORS = ("collector.num_collectors=2", f"collector.frames_per_batch={BATCH}",
@@ -94,6 +99,42 @@ def test_multi_sync_writes_every_output_and_resumes(shared, tmp_path):
     whole = load_training_state(tmp_path / "ms" / "checkpoint.pt")
     assert whole["progress"]["episodes"][:2] == half["progress"]["episodes"]
     assert len(whole["progress"]["episodes"]) == 4
+
+
+def rewards_of(env, actions: torch.Tensor) -> torch.Tensor:
+    td = env.reset()
+    rewards = []
+    for action in actions:
+        td = env.step(td.set("action", action))
+        rewards.append(td["next", "reward"])
+        td = step_mdp(td)
+    env.close()
+    return torch.cat(rewards)
+
+
+def test_a_collector_process_pays_the_reward_ensembles_worst_case(shared, tmp_path):
+    """The first collector process's env (its factory pickled and called here, as the process
+    receives and calls it) pays, step by step, exactly what the single backend's env pays for
+    the same actions: the worst case of the run's embedding's reward and the member's, at most
+    the run's alone."""
+    torch_save(ATNet(backbone="small", image_size=32).checkpoint(), tmp_path / "member.pt")
+    envs, expert = {}, None
+    for backend in ("single", "multi_sync"):
+        cfg = load_config(CONFIG, tiny(shared, shared / "runs", f"collector.backend={backend}",
+                                       f"collector.num_collectors={1 + (backend != 'single')}",
+                                       f"collector.frames_per_batch={BATCH}"),
+                          schema=DDPGConfig)
+        expert = expert or ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
+        checkpoint = ensure_embedding(cfg, "atnet", shared / "demos",
+                                      ROOT / cfg.embedding.config_dir)
+        envs[backend] = make_envs(cfg, checkpoint, expert, ensemble=[tmp_path / "member.pt"])
+    plain = make_envs(cfg, checkpoint, expert).train[0]()
+    actions = torch.rand(STEPS, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    single = rewards_of(envs["single"].train, actions)
+    worker = rewards_of(pickle.loads(pickle.dumps(envs["multi_sync"].train[0]))(), actions)
+    assert torch.equal(worker, single)
+    alone = rewards_of(plain, actions)
+    assert (worker <= alone).all() and (worker < alone).any()
 
 
 def test_ray_backend_on_a_local_cluster(shared, tmp_path):

@@ -377,7 +377,7 @@ def test_the_shipped_embedding_fits_the_default_env():
     (["compare=true"], []),
     (["reward.cameras=[third_person_3]"], []),
     (["refresh.every_frames=4000"], []),
-    (["collector.backend=multi_sync", "collector.num_collectors=2"], []),
+    (["collector.backend=multi_sync", "collector.num_collectors=2"], "shipped"),
 ])
 def test_the_shipped_ensemble_joins_only_the_shipped_embeddings_reward(overrides, members):
     cfg = load_config(CONFIG, overrides, schema=DDPGConfig)
@@ -505,7 +505,6 @@ def test_refresh_settings_are_checked_before_anything_runs(tmp_path, extra, mess
     (["reward.cameras=[third_person_3]"], r"reward.cameras=\[\]"),
     (["refresh.every_frames=100"], "refresh.every_frames=null"),
     (["compare=true"], "compare=false"),
-    (["collector.backend=multi_sync", "collector.num_collectors=2"], "collector.backend=single"),
 ])
 def test_a_reward_ensemble_needs_the_policy_cameras_embedding_reward(tmp_path, extra, message):
     member = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))

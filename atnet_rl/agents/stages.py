@@ -251,14 +251,13 @@ def ensemble_sources(cfg: DictConfig) -> list[Path]:
     """The reward ensemble's members: ``reward.ensemble``'s checkpoints, or with ``null`` the
     shipped members (:func:`atnet_rl.assets.shipped_ensemble`) where the run's reward is the
     shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, no reward
-    cameras, refresh or ``compare``, one collecting process), and none otherwise."""
+    cameras, refresh or ``compare``), and none otherwise."""
     if cfg.reward.ensemble is not None:
         return [Path(p) for p in cfg.reward.ensemble]
     shipped = (cfg.reward.source == "embedding" and not cfg.compare
                and cfg.embedding.architecture == "atnet"
                and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet")
-               and not list(cfg.reward.cameras) and cfg.refresh.every_frames is None
-               and cfg.collector.backend == "single")
+               and not list(cfg.reward.cameras) and cfg.refresh.every_frames is None)
     return shipped_ensemble() if shipped else []
 
 
@@ -280,9 +279,6 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
             f"{list(cfg.reward.cameras)}, refresh.every_frames={cfg.refresh.every_frames}, "
             f"compare={cfg.compare}"
         )
-    if cfg.collector.backend != "single":
-        raise ConfigError("reward.ensemble embeds in this process, where only "
-                          f"collector.backend=single runs the env; got {cfg.collector.backend}")
     resolved = [p.resolve() for p in paths]
     mine = {p.resolve() for p in own if p is not None}
     repeated = sorted({str(p) for p, r in zip(paths, resolved, strict=True)
