@@ -3,7 +3,9 @@
 Runs ``recipes/ddpg_pour.py`` once per setting, each in a fresh process, with the same budget
 (``--frames`` frames in 160-frame batches, the same number of updates), the ``joints`` reward
 (no embedding training; the embedding of ``--checkpoint`` is still computed for the state) and no
-evaluation during training, then prints each run's ``throughput.json`` side by side:
+evaluation during training, then prints each run's ``throughput.json`` side by side. With
+``--reward default`` the runs pay the default run's reward instead: the shipped embedding and
+the worst case with its shipped ensemble, three embeddings per frame.
 
 - ``single``, 1 worker: TorchRL's ``Collector``, env and embedding in the learner's process;
 - ``single``, 2 ParallelEnv workers: the embedding once, in the learner's process;
@@ -17,6 +19,7 @@ and the outputs included).
 Examples:
     python recipes/bench_collectors.py
     python recipes/bench_collectors.py --frames 8000 --backends multi_sync ray
+    python recipes/bench_collectors.py --reward default --backends single multi_sync
 """
 
 from __future__ import annotations
@@ -51,6 +54,10 @@ def parse_args() -> argparse.Namespace:
                         help="the settings of these backends only")
     parser.add_argument("--checkpoint", type=Path, default=shipped_checkpoint("atnet"),
                         help="an AT-Net checkpoint at 64 px (default: the shipped one)")
+    parser.add_argument("--reward", choices=["joints", "default"], default="joints",
+                        help="joints: the joints ceiling; default: the default run's reward (the "
+                             "shipped embedding's worst case with the shipped ensemble; "
+                             "--checkpoint is not used)")
     parser.add_argument("--run-root", type=Path, default=None,
                         help="where the runs land (default: a temporary directory)")
     return parser.parse_args()
@@ -59,12 +66,14 @@ def parse_args() -> argparse.Namespace:
 def run_setting(run_name: str, backend: str, extra: list[str], args: argparse.Namespace,
                 run_root: Path) -> dict[str, float]:
     """One recipe run in a fresh process; its throughput.json and the process's wall time."""
+    reward = (["reward.source=joints", f"embedding.checkpoints.atnet={args.checkpoint}"]
+              if args.reward == "joints" else [])
     overrides = [
-        "reward.source=joints", f"collector.total_frames={args.frames}",
+        *reward, f"collector.total_frames={args.frames}",
         f"collector.frames_per_batch={BATCH}", f"collector.backend={backend}", *extra,
         "eval.every_frames=0", "eval.final_episodes=1", "logger.use_wandb=false",
         f"run.checkpoint_every_frames={args.frames}", f"run.root={run_root}",
-        f"run.name={run_name}", f"embedding.checkpoints.atnet={args.checkpoint}",
+        f"run.name={run_name}",
     ]
     env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
     start = time.perf_counter()
@@ -85,7 +94,8 @@ def main() -> None:
         if backend in args.backends:
             print(f"{label} ...", flush=True)
             rows[label] = run_setting(run_name, backend, extra, args, run_root)
-    print(f"\n{args.frames} env frames in {BATCH}-frame batches, reward.source=joints, "
+    reward = "reward.source=joints" if args.reward == "joints" else "the default reward"
+    print(f"\n{args.frames} env frames in {BATCH}-frame batches, {reward}, "
           f"learning as configured (runs in {run_root})\n")
     print("| setting | collector start (s) | env frames/s collecting | "
           "env frames/s with learning | process (s) |")

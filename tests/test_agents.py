@@ -437,6 +437,32 @@ def test_learner_updates_the_critic_every_step_and_the_actor_as_its_kind_says(ki
     assert (torch.as_tensor(buffer.sampler._sum_tree[torch.arange(40)]) != priorities_before).any()
 
 
+def test_a_horizon_ends_the_value_at_the_time_limit_and_nowhere_else():
+    from atnet_rl.agents import Learner, make_critic
+
+    torch.manual_seed(0)
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    learner = Learner(make_actor(3, spec, hidden_sizes=(8,)), make_critic(3, 2, hidden_sizes=(8,)),
+                      spec, gamma=0.9, horizon=5)
+    batch = random_transitions(6)
+    # bootstrap observations at steps 3, 4, 5, 5, 6, 2: rows 2, 3 and 4 lie at or past the horizon
+    batch["next", "step_count"] = torch.tensor([[3], [4], [5], [5], [6], [2]])
+    batch["next", "terminated"][0] = True  # a terminal before the horizon stays one
+    ended = learner.end_at_horizon(batch.clone())
+    assert ended["next", "terminated"].squeeze(-1).tolist() == [True, False, True, True, True,
+                                                               False]
+    target = learner.loss.loss_value(ended)[1]["target_value"].squeeze(-1)
+    reward = batch["next", "reward"].squeeze(-1)
+    assert torch.equal(target[[0, 2, 3, 4]], reward[[0, 2, 3, 4]])
+    # below the horizon the target is TorchRL's own: reward + gamma * Q'(s', pi'(s'))
+    learner.horizon = None
+    untouched = learner.end_at_horizon(batch.clone())
+    assert torch.equal(untouched["next", "terminated"], batch["next", "terminated"])
+    bootstrapped = learner.loss.loss_value(untouched)[1]["target_value"].squeeze(-1)
+    assert torch.equal(target[[1, 5]], bootstrapped[[1, 5]])
+    assert not torch.isclose(bootstrapped[[2, 3, 4]], reward[[2, 3, 4]]).any()
+
+
 def test_learner_rejects_an_unknown_kind():
     spec = Bounded(-1.0, 1.0, shape=(2,))
     from atnet_rl.agents import Learner, make_critic

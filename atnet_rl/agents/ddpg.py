@@ -63,6 +63,11 @@ class Learner:
             resumed run follows the same schedule.
         total_updates: the updates of the whole run (the schedule's length).
         policy_noise, noise_clip, policy_delay: ``td3`` only.
+        horizon: the step at which every episode ends, or ``None``. Given, a sample whose
+            bootstrap observation (``("next", "step_count")``, the n-step one with TorchRL's
+            ``MultiStep``) is at ``horizon`` gets no value after it: the time limit ends the task,
+            as it does when time is in the state and the reward is indexed by it (Pardo et al.
+            2018). ``None``: TorchRL's rule, a time-out bootstraps from the last observation.
     """
 
     actor: TensorDictSequential
@@ -81,6 +86,7 @@ class Learner:
     policy_noise: float = 0.2
     noise_clip: float = 0.5
     policy_delay: int = 2
+    horizon: int | None = None
     updates: int = 0
     loss: DDPGLoss = field(init=False)
 
@@ -128,6 +134,13 @@ class Learner:
             self._step(self.optim_actor, actor_loss)
         return value_loss, actor_loss
 
+    def end_at_horizon(self, batch: TensorDictBase) -> TensorDictBase:
+        """Marks the samples that bootstrap from the horizon terminal (what each update does)."""
+        if self.horizon is not None:
+            ends = batch["next", "step_count"] >= self.horizon
+            batch.set(("next", "terminated"), batch["next", "terminated"] | ends)
+        return batch
+
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
         optimizer.zero_grad()
         loss.backward()
@@ -151,7 +164,7 @@ class Learner:
             for group in optimizer.param_groups:
                 group["lr"] = lr * factor
         for k in range(count):
-            batch = buffer.sample()
+            batch = self.end_at_horizon(buffer.sample())
             actor_step = (self.updates + k) % self.policy_delay == 0
             value_loss, actor_loss = self._losses(batch, actor_step)
             self.target_update.step()

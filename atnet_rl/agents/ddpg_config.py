@@ -140,6 +140,7 @@ class LossConfig:
     n_steps: int = MISSING
     loss_function: str = MISSING
     target_update_eps: float = MISSING
+    bootstrap_time_limit: bool = MISSING
 
 
 @dataclass

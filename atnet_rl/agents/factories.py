@@ -195,7 +195,8 @@ def make_agent(
         target_update_eps=cfg.loss.target_update_eps, lr_actor=cfg.optim.lr_actor,
         lr_critic=cfg.optim.lr_critic, weight_decay=cfg.optim.weight_decay,
         max_grad_norm=cfg.optim.max_grad_norm, lr_decay_to=cfg.optim.lr_decay_to,
-        total_updates=total_updates(cfg))
+        total_updates=total_updates(cfg),
+        horizon=None if cfg.loss.bootstrap_time_limit else cfg.env.max_episode_steps)
     return actor, policy, learner
 
 

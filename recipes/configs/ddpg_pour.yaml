@@ -83,8 +83,9 @@ reward:
                             # and these of each one's reward of the policy camera, so a pose is paid only as
                             # much as the embedding it fools least says (reward hacking must fool them all).
                             # null: the shipped members (atnet_rl.assets.SHIPPED_ENSEMBLE) where the reward is
-                            # the shipped embedding's alone (no reward.cameras, refresh, compare; backend
-                            # single), none otherwise; []: none, the paper's reward
+                            # the shipped embedding's alone (no reward.cameras, refresh, compare), none
+                            # otherwise; []: none, the paper's reward. Every backend: a multi_sync / ray
+                            # collector process embeds with its own copy of each member
   scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)||; 0.1 keeps the critic's targets
                             # O(100): measured, at 1.0 the default run's reward collapsed near episode 230
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
@@ -121,6 +122,9 @@ loss:
                             # took the joints ceiling from 0/10 to 10/10 pours (docs/quickstart.md)
   loss_function: l2         # critic regression loss: l2 | l1 | smooth_l1
   target_update_eps: 0.995  # SoftUpdate: target <- eps * target + (1 - eps) * online
+  bootstrap_time_limit: true  # true: TorchRL's rule, a time-out bootstraps from the last observation;
+                            # false: the episode's last step ends the task, no value after it (Pardo et
+                            # al. 2018); measured: 7 of 50 held-out pours against 30 (docs/results.md)
 
 network:
   hidden_sizes: [256, 256]  # actor and critic MLP widths
