@@ -135,7 +135,8 @@ class Learner:
         return value_loss, actor_loss
 
     def end_at_horizon(self, batch: TensorDictBase) -> TensorDictBase:
-        """Marks the samples that bootstrap from the horizon terminal (what each update does)."""
+        """``batch`` with the samples whose bootstrap observation is at the horizon marked
+        terminated; each update does this to the batch it samples."""
         if self.horizon is not None:
             ends = batch["next", "step_count"] >= self.horizon
             batch.set(("next", "terminated"), batch["next", "terminated"] | ends)
