@@ -128,13 +128,31 @@ def test_a_collector_process_pays_the_reward_ensembles_worst_case(shared, tmp_pa
         checkpoint = ensure_embedding(cfg, "atnet", shared / "demos",
                                       ROOT / cfg.embedding.config_dir)
         envs[backend] = make_envs(cfg, checkpoint, expert, ensemble=[tmp_path / "member.pt"])
-    plain = make_envs(cfg, checkpoint, expert).train[0]()
+    for built in envs.values():
+        built.eval.close()
+    plain_envs = make_envs(cfg, checkpoint, expert)
+    plain_envs.eval.close()
+    plain = plain_envs.train[0]()
     actions = torch.rand(STEPS, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
     single = rewards_of(envs["single"].train, actions)
     worker = rewards_of(pickle.loads(pickle.dumps(envs["multi_sync"].train[0]))(), actions)
     assert torch.equal(worker, single)
     alone = rewards_of(plain, actions)
     assert (worker <= alone).all() and (worker < alone).any()
+
+
+@pytest.mark.parametrize(("override", "horizon"), [("true", None), ("false", STEPS)])
+def test_the_time_limit_rule_reaches_the_learner(shared, override, horizon):
+    cfg = load_config(CONFIG, tiny(shared, shared / "runs",
+                                   f"loss.bootstrap_time_limit={override}"), schema=DDPGConfig)
+    expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
+    checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
+    envs = make_envs(cfg, checkpoint, expert)
+    try:
+        assert make_agent(cfg, envs.eval)[2].horizon == horizon
+    finally:
+        envs.eval.close()
+        envs.train.close()
 
 
 def test_ray_backend_on_a_local_cluster(shared, tmp_path):
