@@ -132,6 +132,15 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         # A write replaces what is left (docs/replay.md: "What is forced, and when").
         self._queue = index.clone()
 
+    def requeue(self, index: torch.Tensor) -> None:
+        """Makes ``index`` (storage indices, e.g. a former :attr:`queued_index`) the queue of new
+        transitions again: several learners on one buffer each force the same write's."""
+        index = torch.as_tensor(index, dtype=torch.long).reshape(-1)
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= self._max_capacity):
+            raise ValueError(f"requeue() got indices {index.tolist()} outside the storage's "
+                             f"{self._max_capacity} slots")
+        self._enqueue(index)
+
     def add(self, index: int | torch.Tensor) -> None:
         super().add(index)
         index = torch.as_tensor(index, dtype=torch.long).reshape(-1)

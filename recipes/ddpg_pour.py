@@ -44,11 +44,11 @@ from atnet_rl.agents import (
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import (
-    make_agent,
     make_buffer,
     make_cluster,
     make_envs,
     make_nstep,
+    make_population,
     make_refresh,
     make_selection,
 )
@@ -101,6 +101,11 @@ def train_ddpg(
                    else "")
                 + " (its states and rewards would not match): use another run.name"
             )
+        stored_size = 1 + sum(key.startswith("learner_") for key in stored)
+        if stored_size != cfg.population.size:
+            raise ConfigError(f"{checkpoint.path} holds a population of {stored_size}, the config "
+                              f"asks for population.size={cfg.population.size}: use another "
+                              "run.name")
         first_episode = len(stored["progress"]["episodes"])
     envs = make_envs(cfg, embedding_checkpoint, expert, first_episode, ensemble)
     net, train_env, eval_env = envs.net, envs.train, envs.eval
@@ -111,14 +116,16 @@ def train_ddpg(
                                        if refresh is not None else ())
 
     scorers = make_selection(cfg, envs, expert)
-    actor, policy, learner = make_agent(cfg, eval_env)
+    population = make_population(cfg, eval_env)
+    actor, policy = population.actors[0], population.policy
     buffer, updates_per_batch = make_buffer(cfg)
     nstep = make_nstep(cfg)
     frames_per_batch = cfg.collector.frames_per_batch
     state = None
     if checkpoint.exists():
-        state = checkpoint.load(buffer, learner=learner, exploration=policy[-1],
-                                progress=progress, best_actor=best, **parts)
+        state = checkpoint.load(buffer, exploration=policy[-1], progress=progress,
+                                best_actor=best, **population.learner_parts(), **parts)
+        population.collect_with(population.member_of_batch(progress.frames // frames_per_batch))
         print(f"{run_dir}: resuming from {checkpoint.path} at {progress.frames} frames")
     logger = RunLogger(run_dir, project=cfg.logger.project, config=to_dict(cfg),
                        use_wandb=cfg.logger.use_wandb,
@@ -136,9 +143,10 @@ def train_ddpg(
     if state is not None:  # after the collector, which draws from torch's RNG when it is built
         torch.set_rng_state(state["torch_rng"])
 
-    def evaluate(episodes: int, seed: int, keep_frames: bool = False):
-        return evaluate_policy(eval_env, actor, episodes, cfg.env.max_episode_steps,
-                               expert.joint_pos, cfg.eval.success_threshold,
+    def evaluate(episodes: int, seed: int, keep_frames: bool = False, member: int = 0):
+        return evaluate_policy(eval_env, population.actors[member], episodes,
+                               cfg.env.max_episode_steps, expert.joint_pos,
+                               cfg.eval.success_threshold,
                                keep_frames=keep_frames, seed=seed, scorers=scorers)
 
     def rescore(weights: dict[str, torch.Tensor]) -> float:
@@ -170,13 +178,16 @@ def train_ddpg(
         metrics: dict[str, float] = {}
         if progress.frames >= cfg.collector.init_random_frames:
             with timer.stage("learning"):
-                metrics.update(learner.update(buffer, updates_per_batch))
+                metrics.update(population.update(buffer, updates_per_batch))
             if refresh is not None and progress.frames % refresh_every < frames_per_batch:
                 with timer.stage("refresh"):
                     metrics.update(refresh.refresh(buffer))
-        # The next batch is collected with the weights just learned (the single backend runs
-        # this very policy; the others get a copy of its weights now, a cost of collection).
+        # The next batch is collected with the weights just learned, of the member whose turn
+        # it is (the single backend runs this very policy; the others get a copy of its weights
+        # now, a cost of collection).
         with timer.stage("collect"):
+            population.collect_with(population.member_of_batch(progress.frames
+                                                               // frames_per_batch))
             collector.update_policy_weights_()
         if every and progress.frames % every < frames_per_batch:
             with timer.stage("eval"):
@@ -184,19 +195,23 @@ def train_ddpg(
                 if refresh is not None and best.weights is not None \
                         and best.reward_version != refresh.count:
                     best.score, best.reward_version = rescore(best.weights), refresh.count
-                result = evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET).summary()
-            if best.offer(actor, result["selection_score"], progress.frames) \
-                    and refresh is not None:
+                members = [evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET,
+                                    member=k).summary() for k in range(population.size)]
+            top = max(range(population.size), key=lambda k: members[k]["selection_score"])
+            result = members[top]
+            if best.offer(population.actors[top], result["selection_score"], progress.frames,
+                          member=top) and refresh is not None:
                 best.reward_version = refresh.count
-            metrics.update(progress.add_evaluation(result))
+            metrics.update(progress.add_evaluation(result, members if population.size > 1
+                                                   else ()))
             bar.set_postfix(success=result["success_rate"],
                             beads=f"{result['mean_beads_in_target']:.2f}")
         logger.log(metrics, step=progress.frames)
         progress.seconds = timer.state_dict()
         if progress.frames % save_every < frames_per_batch or progress.frames >= total_frames:
-            checkpoint.save(buffer, progress.frames, learner=learner, exploration=policy[-1],
-                            progress=progress, best_actor=best, embedding_digest=embedding_digest,
-                            **parts)
+            checkpoint.save(buffer, progress.frames, exploration=policy[-1], progress=progress,
+                            best_actor=best, embedding_digest=embedding_digest,
+                            **population.learner_parts(), **parts)
         start = time.perf_counter()
     bar.close()
     if collector is not None:
@@ -212,7 +227,8 @@ def train_ddpg(
     if cfg.eval.keep_best and best.weights is not None:
         actor.load_state_dict(best.weights)
         final_actor = (f"best (evaluation {'score' if scorers else 'return'} at {best.frames} "
-                       "frames)")
+                       "frames" + (f", member {best.member}" if population.size > 1 else "")
+                       + ")")
     with timer.stage("eval"):
         result = evaluate(cfg.eval.final_episodes, cfg.seed + FINAL_EVAL_SEED_OFFSET, True)
     eval_env.close()
@@ -221,7 +237,8 @@ def train_ddpg(
         "reward_source": cfg.reward.source, "actor": final_actor,
         "embedding_checkpoint": str(embedding_checkpoint), "expert_video": str(expert.source),
         "expert_frames": expert.report,
-        "frames": progress.frames, "updates": learner.updates,
+        "frames": progress.frames, "updates": population.learners[0].updates,
+        "population": population.size,
         "train_episodes": len(progress.episodes), "evaluations": progress.evaluations,
     }
     logger.log({"final_mean_return": summary["mean_return"],

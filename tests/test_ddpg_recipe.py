@@ -203,6 +203,44 @@ def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path)
     assert refused.returncode != 0 and "with the reward ensemble" in refused.stderr
 
 
+def test_a_population_evaluates_every_member_keeps_the_best_and_resumes_as_one_run(shared,
+                                                                                   tmp_path):
+    pop = ("reward.source=joints", "population.size=2")
+    run_recipe(*tiny(shared, tmp_path, "run.name=p", *pop))
+    summary = json.loads((tmp_path / "p" / "eval.json").read_text())
+    assert summary["population"] == 2
+    for row in summary["evaluations"]:
+        scores = [row["member0_selection_score"], row["member1_selection_score"]]
+        assert row["selection_score"] == max(scores) == scores[row["member"]]
+    assert summary["evaluations"][0]["member0_mean_return"] \
+        != summary["evaluations"][0]["member1_mean_return"]  # two actors, not one twice
+    state, stored = buffer_contents(tmp_path / "p")
+    kept = max(summary["evaluations"], key=lambda row: row["selection_score"])
+    assert state["best_actor"]["member"] == kept["member"]
+    assert summary["actor"] == (f"best (evaluation return at {kept['frames']} frames, member "
+                                f"{kept['member']})")
+    assert state["learner"]["updates"] == state["learner_1"]["updates"] == summary["updates"]
+
+    # stopped after the checkpoint at 2 batches, then started again for the whole budget
+    run_recipe(*tiny(shared, tmp_path, "run.name=q", *pop, f"collector.total_frames={2 * STEPS}"))
+    run_recipe(*tiny(shared, tmp_path, "run.name=q", *pop))
+    resumed, resumed_stored = buffer_contents(tmp_path / "q")
+    assert eval_numbers(tmp_path / "q") == eval_numbers(tmp_path / "p")
+    assert (resumed_stored == stored).all()
+    for key, value in state["learner_1"]["loss"].items():
+        assert torch.equal(resumed["learner_1"]["loss"][key], value), key
+
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=q", "reward.source=joints"),
+                         check=False)
+    assert refused.returncode != 0 and "holds a population of 2" in refused.stderr
+
+
+@pytest.mark.parametrize("size", ["0", "-1", "two"])
+def test_population_size_must_be_a_positive_integer(tmp_path, size):
+    with pytest.raises(ConfigError, match="population.size"):
+        checked(tmp_path, f"population.size={size}")
+
+
 def test_compare_mode_runs_both_embeddings(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "compare=true", "run.name=cmp",
                      f"collector.total_frames={2 * STEPS}"))

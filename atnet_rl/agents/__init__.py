@@ -11,6 +11,8 @@
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
 - :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the best actor and
   the checkpoint.
+- :mod:`~atnet_rl.agents.population`: several actor-critic pairs that take turns collecting and
+  all learn from one replay buffer (``population.size``, beyond the paper).
 - :mod:`~atnet_rl.agents.collectors`: the collector of each ``collector.backend`` (one process,
   several processes, a Ray cluster) and the checks of the backend's inputs.
 - :mod:`~atnet_rl.agents.expert_video`: reading, checking and recording the expert video.
@@ -62,6 +64,7 @@ from atnet_rl.agents.policy_evaluation import (
     joint_trajectory_distance,
     write_side_by_side_video,
 )
+from atnet_rl.agents.population import Population
 from atnet_rl.agents.reward_sources import (
     REWARD_SOURCES,
     AlignmentTarget,
@@ -84,6 +87,7 @@ __all__ = [
     "ExpertVideoError",
     "ExtraViews",
     "Learner",
+    "Population",
     "Progress",
     "RayCluster",
     "SeededEpisodes",

@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import math
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -201,23 +202,26 @@ class BestActor:
     frames: int = 0
     weights: dict[str, torch.Tensor] | None = None
     reward_version: int = 0
+    member: int = 0
 
-    def offer(self, actor: torch.nn.Module, score: float, frames: int) -> bool:
-        """Keeps ``actor``'s weights if ``score`` beats the best; returns whether it did."""
+    def offer(self, actor: torch.nn.Module, score: float, frames: int, member: int = 0) -> bool:
+        """Keeps ``actor``'s weights (of population ``member``) if ``score`` beats the best;
+        returns whether it did."""
         if score <= self.score:
             return False
-        self.score, self.frames = float(score), int(frames)
+        self.score, self.frames, self.member = float(score), int(frames), int(member)
         self.weights = copy.deepcopy(actor.state_dict())
         return True
 
     def state_dict(self) -> dict[str, Any]:
         return {"score": self.score, "frames": self.frames, "weights": self.weights,
-                "reward_version": self.reward_version}
+                "reward_version": self.reward_version, "member": self.member}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.score, self.frames = float(state["score"]), int(state["frames"])
         self.weights = state["weights"]
         self.reward_version = int(state.get("reward_version", 0))
+        self.member = int(state.get("member", 0))
 
 
 @dataclass
@@ -243,13 +247,20 @@ class Progress:
                          "episode_beads_in_target": beads})
         return rows
 
-    def add_evaluation(self, summary: dict[str, Any]) -> dict[str, float]:
+    def add_evaluation(self, summary: dict[str, Any],
+                       members: Sequence[dict[str, Any]] = ()) -> dict[str, float]:
         """Keeps an evaluation (:meth:`EvaluationResult.summary`) at the current frame count, each
         other camera's mean return as ``mean_return_<camera>``; returns its numbers as
-        ``eval_*`` metrics."""
+        ``eval_*`` metrics. With a population, ``members`` holds every member's evaluation and
+        ``summary`` is one of them (the best-scoring): the row names it as ``member`` and holds
+        each member's numbers as ``member<k>_<key>``."""
         row = {key: summary[key] for key in EVALUATION_KEYS}
         row.update({f"mean_return_{name}": value
                     for name, value in summary.get("mean_view_returns", {}).items()})
+        if members:
+            row["member"] = next(k for k, member in enumerate(members) if member is summary)
+            row.update({f"member{k}_{key}": member[key]
+                        for k, member in enumerate(members) for key in EVALUATION_KEYS})
         self.evaluations.append({"frames": self.frames, **row})
         return {f"eval_{k}": v for k, v in row.items()}
 

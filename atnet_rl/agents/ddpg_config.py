@@ -24,7 +24,7 @@ __all__ = [
     "BufferConfig", "CollectorConfig", "DDPGConfig", "DemoCounts", "DemosConfig",
     "EmbeddingCheckpoints", "EmbeddingConfig", "EnvConfig", "EvalConfig", "ExpertConfig",
     "ExplorationConfig", "LoggerConfig", "LossConfig", "NetworkConfig", "OptimConfig",
-    "RayConfig", "RefreshConfig", "RewardConfig", "RunConfig", "StateConfig",
+    "PopulationConfig", "RayConfig", "RefreshConfig", "RewardConfig", "RunConfig", "StateConfig",
 ]  # fmt: skip
 
 
@@ -151,6 +151,11 @@ class NetworkConfig:
 
 
 @dataclass
+class PopulationConfig:
+    size: int = MISSING
+
+
+@dataclass
 class ExplorationConfig:
     kind: str = MISSING
     sigma: float = MISSING
@@ -224,6 +229,7 @@ class DDPGConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    population: PopulationConfig = field(default_factory=PopulationConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)

@@ -30,6 +30,7 @@ from atnet_rl.agents.imitation_env import (
     make_worker_env,
     view_keys,
 )
+from atnet_rl.agents.population import Population
 from atnet_rl.agents.refresh import EmbeddingRefresh
 from atnet_rl.agents.reward_sources import (
     ENSEMBLE_KEY_PREFIX,
@@ -198,6 +199,14 @@ def make_agent(
         total_updates=total_updates(cfg),
         horizon=None if cfg.loss.bootstrap_time_limit else cfg.env.max_episode_steps)
     return actor, policy, learner
+
+
+def make_population(cfg: DictConfig, env: TransformedEnv) -> Population:
+    """``population.size`` agents of :func:`make_agent`, collecting in turns with member 0's
+    exploration noise (:class:`~atnet_rl.agents.population.Population`)."""
+    agents = [make_agent(cfg, env) for _ in range(cfg.population.size)]
+    return Population.around([actor for actor, _, _ in agents],
+                             [learner for _, _, learner in agents], agents[0][1])
 
 
 def updates_per_batch(cfg: DictConfig) -> int:

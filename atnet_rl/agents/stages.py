@@ -73,6 +73,9 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         check_reward_source(cfg.reward.source, user_video=cfg.expert.video is not None)
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    if cfg.population.size < 1:
+        raise ConfigError(f"population.size must be a positive integer (1: the plain DDPG run), "
+                          f"got {cfg.population.size!r}")
     if not 0.0 < cfg.optim.lr_decay_to <= 1.0:
         raise ConfigError(f"optim.lr_decay_to must be in (0, 1], got {cfg.optim.lr_decay_to!r}")
     if cfg.env.policy_camera not in envs.SEEN_CAMERAS:

@@ -140,6 +140,11 @@ exploration:
   dt: 0.01                  # OU time step per env step (TorchRL's default: a slow random walk from 0 at each
                             # reset); 1.0: the per-step process, stationary std sigma / sqrt(2 theta)
 
+population:                 # beyond the paper: several agents in one run (atnet_rl.agents.population)
+  size: 1                   # actor-critic pairs learning side by side from one replay buffer, each collecting
+                            # every size-th collector batch with the exploration noise above; every evaluation
+                            # scores each, and the kept actor is the best of any. 1: the plain DDPG run. Costs
+                            # size x the updates and the evaluations, not more frames
 collector:
   backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,
                             # num_collectors processes each with its own env and embedding network; ray: its
@@ -174,7 +179,8 @@ eval:
   episodes: 10              # deterministic episodes of each evaluation during training (same start poses)
   every_frames: 2000        # evaluate every so many frames (0: only at the end)
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
-                            # (the agent's own reward; the beads are not looked at)
+                            # (the agent's own reward; the beads are not looked at), of any population member;
+                            # false: member 0's last actor
   select_cameras: []        # beyond the paper: other seen cameras (or first_person) that also score each evaluation for keep_best;
                             # the score is the mean of the returns from the policy camera and from each of these
                             # (same embedding and reward rule, the expert recorded from each). The eval env alone
