@@ -26,7 +26,13 @@ from atnet_rl.agents import (
     strip_for_buffer,
 )
 from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.factories import make_agent, make_buffer, make_cluster, make_envs
+from atnet_rl.agents.factories import (
+    make_agent,
+    make_buffer,
+    make_cluster,
+    make_envs,
+    make_population,
+)
 from atnet_rl.agents.stages import check_inputs, dataset_seeds, ensure_embedding, ensure_expert
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.files import torch_save
@@ -84,6 +90,28 @@ def test_multi_sync_workers_hold_the_learners_weights(shared):
     collector, *agent = collector_of(shared, "multi_sync")
     try:
         check_workers_follow_the_learner(collector, *agent)
+    finally:
+        collector.shutdown()
+
+
+def test_multi_sync_workers_run_the_population_member_whose_turn_it_is(shared):
+    cfg = load_config(CONFIG, tiny(shared, shared / "runs", "collector.backend=multi_sync",
+                                   *TWO_COLLECTORS, "population.size=2"), schema=DDPGConfig)
+    expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
+    checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
+    envs = make_envs(cfg, checkpoint, expert)
+    population = make_population(cfg, envs.eval)
+    envs.eval.close()
+    collector = make_collector(envs.train, population.policy, BATCH, 4 * BATCH, 0,
+                               backend="multi_sync", cluster=make_cluster(cfg))
+    try:
+        for member in (1, 0):
+            population.collect_with(member)
+            collector.update_policy_weights_()
+            own = population.actors[member].state_dict()
+            for worker in collector.map_fn("policy.state_dict"):
+                assert all(torch.equal(worker[f"module.0.{key}"], value)
+                           for key, value in own.items())
     finally:
         collector.shutdown()
 
