@@ -190,6 +190,15 @@ eval:
   video_fps: 20             # frame rate of the side-by-side video
 
 presets:
+  population:               # the budget that pours on seeds 0, 1 and 2 (10, 9 and 9 of 10 held-out start poses;
+                            # docs/results.md, "A population of agents"): two agents, twice the frames,
+                            # about 35 minutes on two cores
+    population:
+      size: 2
+    collector:
+      total_frames: 40000
+    run:
+      name: population
   paper:                    # the paper's scale: GPU or a long night
     num_threads: 0
     env:
