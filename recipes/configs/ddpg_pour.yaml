@@ -144,7 +144,9 @@ population:                 # beyond the paper: several agents in one run (atnet
   size: 1                   # actor-critic pairs learning side by side from one replay buffer, each collecting
                             # every size-th collector batch with the exploration noise above; every evaluation
                             # scores each, and the kept actor is the best of any. 1: the plain DDPG run. Costs
-                            # size x the updates and the evaluations, not more frames
+                            # size x the updates and the evaluations, not more frames. Measured (docs/results.md):
+                            # 2 gives 32 of 60 held-out pours on seeds 0-5 against 30; with 40000 frames
+                            # (preset=population) 10, 9, 9 of 10 on seeds 0-2
 collector:
   backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,
                             # num_collectors processes each with its own env and embedding network; ray: its
