@@ -194,7 +194,7 @@ eval:
 presets:
   population:               # the budget that pours on seeds 0, 1 and 2 (10, 9 and 9 of 10 held-out start poses;
                             # docs/results.md, "A population of agents"): two agents, twice the frames,
-                            # about 35 minutes on two cores
+                            # about 40 minutes on two cores
     population:
       size: 2
     collector:
