@@ -136,9 +136,9 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         """Makes ``index`` (storage indices, e.g. a former :attr:`queued_index`) the queue of new
         transitions again: several learners on one buffer each force the same write's."""
         index = torch.as_tensor(index, dtype=torch.long).reshape(-1)
-        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= self._max_capacity):
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= self.max_size):
             raise ValueError(f"requeue() got indices {index.tolist()} outside the storage's "
-                             f"{self._max_capacity} slots")
+                             f"{self.max_size} slots")
         self._enqueue(index)
 
     def add(self, index: int | torch.Tensor) -> None:

@@ -202,8 +202,7 @@ def train_ddpg(
             if best.offer(population.actors[top], result["selection_score"], progress.frames,
                           member=top) and refresh is not None:
                 best.reward_version = refresh.count
-            metrics.update(progress.add_evaluation(result, members if population.size > 1
-                                                   else ()))
+            metrics.update(progress.add_evaluation(members, top))
             bar.set_postfix(success=result["success_rate"],
                             beads=f"{result['mean_beads_in_target']:.2f}")
         logger.log(metrics, step=progress.frames)

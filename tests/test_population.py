@@ -51,6 +51,9 @@ def test_a_population_of_one_collects_with_its_own_actor_and_copies_nothing():
             make_actor(3, SPEC, hidden_sizes=(8,)), SPEC))
     with pytest.raises(ValueError, match="one learner per actor"):
         Population(one.actors, one.learners * 2, one.policy)
+    two = population(2)
+    with pytest.raises(ValueError, match="would overwrite a member"):
+        Population(two.actors, two.learners, make_exploration_policy(two.actors[1], SPEC))
 
 
 def test_members_take_turns_and_the_collecting_policy_gets_the_members_weights():
@@ -131,13 +134,14 @@ def summary(mean_return: float, success: float) -> dict[str, float]:
 def test_a_population_evaluation_row_names_the_member_and_holds_every_members_numbers():
     progress = Progress(frames=800)
     members = [summary(-50.0, 0.0), summary(-40.0, 0.9)]
-    metrics = progress.add_evaluation(members[1], members)
+    metrics = progress.add_evaluation(members, 1)
     row = progress.evaluations[-1]
     assert row["member"] == 1 and row["mean_return"] == -40.0 and row["frames"] == 800
     assert row["member0_mean_return"] == -50.0 and row["member1_success_rate"] == 0.9
     assert metrics["eval_member"] == 1
-    progress.add_evaluation(members[0])
+    progress.add_evaluation(members[:1])
     assert "member" not in progress.evaluations[-1]  # a plain run's row is unchanged
+    assert progress.evaluations[-1]["mean_return"] == -50.0
 
 
 def test_the_best_actor_remembers_its_member_and_older_checkpoints_load_as_member_0():

@@ -247,20 +247,21 @@ class Progress:
                          "episode_beads_in_target": beads})
         return rows
 
-    def add_evaluation(self, summary: dict[str, Any],
-                       members: Sequence[dict[str, Any]] = ()) -> dict[str, float]:
-        """Keeps an evaluation (:meth:`EvaluationResult.summary`) at the current frame count, each
-        other camera's mean return as ``mean_return_<camera>``; returns its numbers as
-        ``eval_*`` metrics. With a population, ``members`` holds every member's evaluation and
-        ``summary`` is one of them (the best-scoring): the row names it as ``member`` and holds
-        each member's numbers as ``member<k>_<key>``."""
+    def add_evaluation(self, members: Sequence[dict[str, Any]],
+                       member: int = 0) -> dict[str, float]:
+        """Keeps an evaluation at the current frame count: ``members`` holds each population
+        member's :meth:`EvaluationResult.summary` (one for a plain run), and the row holds
+        ``member``'s numbers, each other camera's mean return as ``mean_return_<camera>``.
+        With several members the row also names ``member`` and holds every member's numbers as
+        ``member<k>_<key>``. Returns the row's numbers as ``eval_*`` metrics."""
+        summary = members[member]
         row = {key: summary[key] for key in EVALUATION_KEYS}
         row.update({f"mean_return_{name}": value
                     for name, value in summary.get("mean_view_returns", {}).items()})
-        if members:
-            row["member"] = next(k for k, member in enumerate(members) if member is summary)
-            row.update({f"member{k}_{key}": member[key]
-                        for k, member in enumerate(members) for key in EVALUATION_KEYS})
+        if len(members) > 1:
+            row["member"] = member
+            row.update({f"member{k}_{key}": each[key]
+                        for k, each in enumerate(members) for key in EVALUATION_KEYS})
         self.evaluations.append({"frames": self.frames, **row})
         return {f"eval_{k}": v for k, v in row.items()}
 

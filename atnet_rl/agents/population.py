@@ -64,6 +64,9 @@ class Population:
         if self.size == 1 and self.policy[0] is not self.actors[0]:
             raise ValueError("a population of one collects with its own actor: policy[0] must "
                              "be actors[0]")
+        if self.size > 1 and any(self.policy[0] is actor for actor in self.actors):
+            raise ValueError("a population of several collects with a copy of an actor: loading "
+                             "another member's weights into policy[0] would overwrite a member")
 
     @classmethod
     def around(cls, actors: list[TensorDictSequential], learners: list[Learner],
