@@ -168,7 +168,8 @@ def train_ddpg(
         timer.add("collect", time.perf_counter() - start)
         policy[-1].step(data.numel())
         bar.update(data.numel())
-        for episode in progress.add_batch(data):
+        for episode in progress.add_batch(data, population.collecting
+                                          if population.size > 1 else None):
             logger.log(episode, step=progress.frames)
         if refresh is not None:
             data.set(FRAME_INDEX_KEY, refresh.add_batch(data))

@@ -220,6 +220,8 @@ def test_a_population_evaluates_every_member_keeps_the_best_and_resumes_as_one_r
     assert summary["actor"] == (f"best (evaluation return at {kept['frames']} frames, member "
                                 f"{kept['member']})")
     assert state["learner"]["updates"] == state["learner_1"]["updates"] == summary["updates"]
+    # one episode per batch, collected in turn: the loop hands each batch to the next member
+    assert [e["member"] for e in state["progress"]["episodes"]] == [0, 1, 0, 1]
 
     # stopped after the checkpoint at 2 batches, then started again for the whole budget
     run_recipe(*tiny(shared, tmp_path, "run.name=q", *pop, f"collector.total_frames={2 * STEPS}"))

@@ -65,14 +65,40 @@ def test_members_take_turns_and_the_collecting_policy_gets_the_members_weights()
     assert all(collecting is not actor for actor in three.actors)
     assert not same_weights(three.actors[1], three.actors[2])
     obs = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
+    assert three.collecting == 0
     for member in (2, 1, 0, 2):
         three.collect_with(member)
+        assert three.collecting == member
         assert same_weights(collecting, three.actors[member])
         with torch.no_grad():
             assert torch.equal(collecting(obs.clone())["action"],
                                three.actors[member](obs.clone())["action"])
     # the members' own weights are untouched by collecting
     assert not same_weights(three.actors[0], three.actors[2])
+    with pytest.raises(IndexError, match="member 3 of a population of 3"):
+        three.collect_with(3)
+    assert three.collecting == 2 and same_weights(collecting, three.actors[2])
+
+
+def test_a_batchs_finished_episodes_are_kept_with_the_member_whose_turn_it_was():
+    steps = 4  # two episodes of two steps; the second ends the batch
+    done = torch.tensor([[False], [True], [False], [True]])
+    batch = TensorDict({"next": {
+        "done": done, "episode_reward": torch.tensor([[-1.0], [-3.0], [-0.5], [-2.5]]),
+        "beads_in_target": torch.tensor([0.0, 0.25, 0.0, 0.75])}}, [steps])
+    progress = Progress()
+    assert progress.add_batch(batch) == [
+        {"episode": 1, "episode_reward": -3.0, "episode_beads_in_target": 0.25},
+        {"episode": 2, "episode_reward": -2.5, "episode_beads_in_target": 0.75}]
+    rows = progress.add_batch(batch, member=1)
+    assert [row["episode"] for row in rows] == [3, 4]
+    assert [row["episode_member"] for row in rows] == [1, 1]
+    assert progress.frames == 2 * steps
+    assert progress.episodes == [
+        {"frames": 4, "reward": -3.0, "beads_in_target": 0.25},
+        {"frames": 4, "reward": -2.5, "beads_in_target": 0.75},
+        {"frames": 8, "reward": -3.0, "beads_in_target": 0.25, "member": 1},
+        {"frames": 8, "reward": -2.5, "beads_in_target": 0.75, "member": 1}]
 
 
 def test_every_member_forces_each_new_transition_of_the_write():

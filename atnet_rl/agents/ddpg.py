@@ -233,18 +233,22 @@ class Progress:
     evaluations: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
 
-    def add_batch(self, data: TensorDictBase) -> list[dict[str, float]]:
+    def add_batch(self, data: TensorDictBase, member: int | None = None) -> list[dict[str, float]]:
         """Counts a collector batch's frames and keeps its finished episodes (their accumulated
-        reward and final beads); returns them as metrics rows."""
+        reward and final beads, and ``member``, the population member whose turn the batch
+        was, when given); returns them as metrics rows."""
         self.frames += data.numel()
         done = data["next", "done"].squeeze(-1)
         rows = []
         for reward, beads in zip(data["next", "episode_reward"][done].squeeze(-1).tolist(),
                                  data["next", "beads_in_target"][done].tolist(), strict=True):
-            self.episodes.append({"frames": self.frames, "reward": reward,
-                                  "beads_in_target": beads})
-            rows.append({"episode": len(self.episodes), "episode_reward": reward,
-                         "episode_beads_in_target": beads})
+            episode = {"frames": self.frames, "reward": reward, "beads_in_target": beads}
+            row = {"episode": len(self.episodes) + 1, "episode_reward": reward,
+                   "episode_beads_in_target": beads}
+            if member is not None:
+                episode["member"] = row["episode_member"] = member
+            self.episodes.append(episode)
+            rows.append(row)
         return rows
 
     def add_evaluation(self, members: Sequence[dict[str, Any]],

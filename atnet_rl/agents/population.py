@@ -34,7 +34,7 @@ Examples:
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from tensordict.nn import TensorDictSequential
 from torchrl.data import TensorDictReplayBuffer
@@ -51,11 +51,14 @@ class Population:
         learners: each member's learner, in the same order.
         policy: the collecting policy, ``TensorDictSequential(actor, noise)``: member 0's own
             actor when there is one member, a copy that :meth:`collect_with` loads otherwise.
+
+    ``collecting`` is the member whose weights the collecting policy holds (0 at first).
     """
 
     actors: list[TensorDictSequential]
     learners: list[Learner]
     policy: TensorDictSequential
+    collecting: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
         if not self.actors or len(self.actors) != len(self.learners):
@@ -88,9 +91,12 @@ class Population:
 
     def collect_with(self, member: int) -> None:
         """Puts ``member``'s actor weights into the collecting policy."""
+        if not 0 <= member < self.size:
+            raise IndexError(f"member {member} of a population of {self.size}")
         collecting = self.policy[0]
         if collecting is not self.actors[member]:
             collecting.load_state_dict(self.actors[member].state_dict())
+        self.collecting = member
 
     def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
         """``count`` updates of every member on ``buffer``, each forcing the new transitions of
