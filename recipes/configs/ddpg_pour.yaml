@@ -146,7 +146,7 @@ population:                 # beyond the paper: several agents in one run (atnet
                             # scores each, and the kept actor is the best of any. 1: the plain DDPG run. Costs
                             # size x the updates and the evaluations, not more frames. Measured (docs/results.md):
                             # 2 gives 32 of 60 held-out pours on seeds 0-5 against 30; with 40000 frames
-                            # (preset=population) 10, 9, 9 of 10 on seeds 0-2
+                            # (preset=population) 10, 9, 9, 10, 10, 10 of 10 on seeds 0-5
 collector:
   backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,
                             # num_collectors processes each with its own env and embedding network; ray: its
@@ -192,7 +192,7 @@ eval:
   video_fps: 20             # frame rate of the side-by-side video
 
 presets:
-  population:               # the budget that pours on seeds 0, 1 and 2 (10, 9 and 9 of 10 held-out start poses;
+  population:               # the budget that pours on seeds 0-5 (10, 9, 9, 10, 10, 10 of 10 held-out start poses;
                             # docs/results.md, "A population of agents"): two agents, twice the frames,
                             # about 40 minutes on two cores
     population:
