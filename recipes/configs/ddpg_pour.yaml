@@ -194,7 +194,7 @@ eval:
 presets:
   population:               # the budget that pours on seeds 0-5 (10, 9, 9, 10, 10, 10 of 10 held-out start poses;
                             # docs/results.md, "A population of agents"): two agents, twice the frames,
-                            # about 40 minutes on two cores
+                            # 35 minutes on two idle cores
     population:
       size: 2
     collector:
