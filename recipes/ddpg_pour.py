@@ -42,8 +42,10 @@ from atnet_rl.agents import (
     make_collector,
     strip_for_buffer,
 )
+from atnet_rl.agents.background_eval import EvaluationRequest, EvaluationSettings
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import (
+    make_background_eval,
     make_buffer,
     make_cluster,
     make_envs,
@@ -118,6 +120,10 @@ def train_ddpg(
     scorers = make_selection(cfg, envs, expert)
     population = make_population(cfg, eval_env)
     actor, policy = population.actors[0], population.policy
+    settings = EvaluationSettings(cfg.eval.episodes, cfg.env.max_episode_steps,
+                                  cfg.seed + EVAL_SEED_OFFSET, cfg.eval.success_threshold,
+                                  expert.joint_pos)
+    background = make_background_eval(cfg, envs, actor, settings)
     buffer, updates_per_batch = make_buffer(cfg)
     nstep = make_nstep(cfg)
     frames_per_batch = cfg.collector.frames_per_batch
@@ -126,6 +132,13 @@ def train_ddpg(
         state = checkpoint.load(buffer, exploration=policy[-1], progress=progress,
                                 best_actor=best, **population.learner_parts(), **parts)
         population.collect_with(population.member_of_batch(progress.frames // frames_per_batch))
+        pending = state.get("pending_evaluation")
+        if pending is not None:  # due before the checkpoint, its result not yet kept
+            if background is None:
+                raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in "
+                                  "the background: resume with eval.background=true (and "
+                                  "neither refresh.every_frames nor eval.select_cameras)")
+            background.submit(EvaluationRequest.from_state_dict(pending))
         print(f"{run_dir}: resuming from {checkpoint.path} at {progress.frames} frames")
     logger = RunLogger(run_dir, project=cfg.logger.project, config=to_dict(cfg),
                        use_wandb=cfg.logger.use_wandb,
@@ -148,6 +161,21 @@ def train_ddpg(
                                cfg.env.max_episode_steps, expert.joint_pos,
                                cfg.eval.success_threshold,
                                keep_frames=keep_frames, seed=seed, scorers=scorers)
+
+    def keep(request: EvaluationRequest, members: list[dict[str, Any]]) -> dict[str, float]:
+        """Keeps an evaluation's results (each member's summary) and the best actor."""
+        top = max(range(population.size), key=lambda k: members[k]["selection_score"])
+        if best.offer(request.weights[top], members[top]["selection_score"], request.frames,
+                      member=top) and refresh is not None:
+            best.reward_version = refresh.count
+        bar.set_postfix(success=members[top]["success_rate"],
+                        beads=f"{members[top]['mean_beads_in_target']:.2f}")
+        return progress.add_evaluation(members, top, frames=request.frames)
+
+    def collect_background() -> dict[str, float]:
+        request, members, seconds = background.collect()
+        timer.add("eval_worker", seconds)
+        return keep(request, members)
 
     def rescore(weights: dict[str, torch.Tensor]) -> float:
         """The evaluation score of ``weights`` under the reward as it is now."""
@@ -192,28 +220,36 @@ def train_ddpg(
             collector.update_policy_weights_()
         if every and progress.frames % every < frames_per_batch:
             with timer.stage("eval"):
-                # Returns under two refreshes' rewards do not compare: score the kept one again.
-                if refresh is not None and best.weights is not None \
-                        and best.reward_version != refresh.count:
-                    best.score, best.reward_version = rescore(best.weights), refresh.count
-                members = [evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET,
-                                    member=k).summary() for k in range(population.size)]
-            top = max(range(population.size), key=lambda k: members[k]["selection_score"])
-            result = members[top]
-            if best.offer(population.actors[top], result["selection_score"], progress.frames,
-                          member=top) and refresh is not None:
-                best.reward_version = refresh.count
-            metrics.update(progress.add_evaluation(members, top))
-            bar.set_postfix(success=result["success_rate"],
-                            beads=f"{result['mean_beads_in_target']:.2f}")
+                request = EvaluationRequest.of(progress.frames, population.actors)
+                if background is not None:  # the last one's result now, this one's at the next
+                    if background.pending is not None:
+                        logger.log(collect_background(), step=progress.frames)
+                    background.submit(request)
+                else:
+                    # Returns under two refreshes' rewards do not compare: score the kept one
+                    # again.
+                    if refresh is not None and best.weights is not None \
+                            and best.reward_version != refresh.count:
+                        best.score, best.reward_version = rescore(best.weights), refresh.count
+                    metrics.update(keep(request, [
+                        evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET,
+                                 member=k).summary() for k in range(population.size)]))
+        if background is not None and background.pending is not None \
+                and progress.frames >= total_frames:  # so that the last checkpoint holds it
+            with timer.stage("eval"):
+                logger.log(collect_background(), step=progress.frames)
         logger.log(metrics, step=progress.frames)
         progress.seconds = timer.state_dict()
         if progress.frames % save_every < frames_per_batch or progress.frames >= total_frames:
             checkpoint.save(buffer, progress.frames, exploration=policy[-1], progress=progress,
                             best_actor=best, embedding_digest=embedding_digest,
-                            **population.learner_parts(), **parts)
+                            pending_evaluation=background.pending.state_dict()
+                            if background is not None and background.pending is not None
+                            else None, **population.learner_parts(), **parts)
         start = time.perf_counter()
     bar.close()
+    if background is not None:
+        background.close()
     if collector is not None:
         collector.shutdown()
     torch.set_num_threads(threads)  # MultiSyncCollector's shutdown raises this process's count

@@ -332,15 +332,16 @@ def test_forced_per_update_covers_every_new_transition(frames, updates):
 def test_best_actor_keeps_the_highest_score_and_a_copy_of_its_weights():
     actor = make_actor(3, Bounded(-1.0, 1.0, shape=(2,)), hidden_sizes=(4,))
     best = BestActor()
-    assert best.offer(actor, -5.0, 100)
+    assert best.offer(actor.state_dict(), -5.0, 100)
     saved = {k: v.clone() for k, v in actor.state_dict().items()}
     with torch.no_grad():
         for p in actor.parameters():
             p.add_(1.0)
-    assert not best.offer(actor, -6.0, 200) and not best.offer(actor, -5.0, 300)
+    weights = actor.state_dict()
+    assert not best.offer(weights, -6.0, 200) and not best.offer(weights, -5.0, 300)
     assert best.frames == 100
     assert all(torch.equal(best.weights[k], v) for k, v in saved.items())
-    assert best.offer(actor, -4.0, 400) and best.frames == 400
+    assert best.offer(weights, -4.0, 400) and best.frames == 400
 
 
 def test_evaluation_summary_on_constructed_episodes():

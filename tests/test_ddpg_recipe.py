@@ -11,6 +11,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -184,6 +185,47 @@ def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp
                                f"embedding.checkpoints.atnet={other}"), check=False)
     assert refused.returncode != 0 and "trained with another embedding" in refused.stderr
     assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
+
+
+def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resubmits_one(
+        shared, tmp_path):
+    """eval.background runs the evaluations in a second process: the same numbers as in the
+    learner's process. A run killed after a checkpoint that holds an evaluation still under way
+    evaluates it again on resuming and ends with the uninterrupted run's numbers."""
+    frames = (f"collector.total_frames={10 * STEPS}", "reward.source=joints")
+    run_recipe(*tiny(shared, tmp_path, "run.name=inline", *frames, "eval.background=false"))
+    inline = json.loads((tmp_path / "inline" / "eval.json").read_text())
+    assert [e["frames"] for e in inline["evaluations"]] == [2 * STEPS * k for k in range(1, 6)]
+    assert json.loads((tmp_path / "inline" / "throughput.json").read_text())[
+        "eval_worker_s"] == 0.0
+
+    run = tmp_path / "killed"
+    command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed", *frames)]
+    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while not (run / "checkpoint.pt").is_file() and process.poll() is None \
+            and time.monotonic() < deadline:
+        time.sleep(0.02)
+    process.kill()
+    process.wait()
+    stored = load_training_state(run / "checkpoint.pt")
+    due = stored["pending_evaluation"]  # the checkpoint after an evaluation point holds it
+    assert due is not None and due["frames"] == stored["progress"]["frames"] < 10 * STEPS
+    assert [e["frames"] for e in stored["progress"]["evaluations"]] == list(
+        range(2 * STEPS, due["frames"], 2 * STEPS))
+
+    out = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *frames))
+    assert f"resuming from {run / 'checkpoint.pt'} at {due['frames']} frames" in out.stdout
+    assert eval_numbers(run) == eval_numbers(tmp_path / "inline")
+    assert load_training_state(run / "checkpoint.pt")["pending_evaluation"] is None
+    assert json.loads((run / "throughput.json").read_text())["eval_worker_s"] > 0
+    with open(run / "metrics.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["eval_frames"]]
+    # each evaluation is logged once, at the next evaluation point (the last one at the end)
+    assert [(int(r["step"]), int(float(r["eval_frames"]))) for r in rows] == [
+        (2 * STEPS * (k + 1), 2 * STEPS * k) for k in range(1, 5)] + [(10 * STEPS, 10 * STEPS)]
 
 
 def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path):

@@ -173,8 +173,8 @@ def test_a_population_evaluation_row_names_the_member_and_holds_every_members_nu
 def test_the_best_actor_remembers_its_member_and_older_checkpoints_load_as_member_0():
     actor = make_actor(3, SPEC, hidden_sizes=(4,))
     best = BestActor()
-    assert best.offer(actor, -5.0, 100, member=1)
-    assert not best.offer(actor, -6.0, 200, member=0) and best.member == 1
+    assert best.offer(actor.state_dict(), -5.0, 100, member=1)
+    assert not best.offer(actor.state_dict(), -6.0, 200, member=0) and best.member == 1
     state = best.state_dict()
     restored = BestActor()
     restored.load_state_dict(state)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 import math
 import shutil
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -204,13 +204,14 @@ class BestActor:
     reward_version: int = 0
     member: int = 0
 
-    def offer(self, actor: torch.nn.Module, score: float, frames: int, member: int = 0) -> bool:
-        """Keeps ``actor``'s weights (of population ``member``) if ``score`` beats the best;
-        returns whether it did."""
+    def offer(self, weights: Mapping[str, torch.Tensor], score: float, frames: int,
+              member: int = 0) -> bool:
+        """Keeps a copy of the actor ``weights`` (a state dict; population ``member``'s at
+        ``frames``) if ``score`` beats the best; returns whether it did."""
         if score <= self.score:
             return False
         self.score, self.frames, self.member = float(score), int(frames), int(member)
-        self.weights = copy.deepcopy(actor.state_dict())
+        self.weights = copy.deepcopy(dict(weights))
         return True
 
     def state_dict(self) -> dict[str, Any]:
@@ -251,13 +252,14 @@ class Progress:
             rows.append(row)
         return rows
 
-    def add_evaluation(self, members: Sequence[dict[str, Any]],
-                       member: int = 0) -> dict[str, float]:
-        """Keeps an evaluation at the current frame count: ``members`` holds each population
+    def add_evaluation(self, members: Sequence[dict[str, Any]], member: int = 0,
+                       frames: int | None = None) -> dict[str, float]:
+        """Keeps an evaluation made at ``frames`` (``None``: the current frame count; one run in
+        the background is kept when its result arrives, later): ``members`` holds each population
         member's :meth:`EvaluationResult.summary` (one for a plain run), and the row holds
         ``member``'s numbers, each other camera's mean return as ``mean_return_<camera>``.
         With several members the row also names ``member`` and holds every member's numbers as
-        ``member<k>_<key>``. Returns the row's numbers as ``eval_*`` metrics."""
+        ``member<k>_<key>``. Returns the row's numbers as ``eval_*`` metrics and ``eval_frames``."""
         summary = members[member]
         row = {key: summary[key] for key in EVALUATION_KEYS}
         row.update({f"mean_return_{name}": value
@@ -266,8 +268,9 @@ class Progress:
             row["member"] = member
             row.update({f"member{k}_{key}": each[key]
                         for k, each in enumerate(members) for key in EVALUATION_KEYS})
-        self.evaluations.append({"frames": self.frames, **row})
-        return {f"eval_{k}": v for k, v in row.items()}
+        frames = self.frames if frames is None else int(frames)
+        self.evaluations.append({"frames": frames, **row})
+        return {"eval_frames": frames, **{f"eval_{k}": v for k, v in row.items()}}
 
     def state_dict(self) -> dict[str, Any]:
         return {"frames": self.frames, "episodes": self.episodes, "evaluations": self.evaluations,

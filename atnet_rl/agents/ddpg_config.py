@@ -203,6 +203,7 @@ class LoggerConfig:
 class EvalConfig:
     episodes: int = MISSING
     every_frames: int = MISSING
+    background: bool = MISSING
     keep_best: bool = MISSING
     select_cameras: list[str] = MISSING
     final_episodes: int = MISSING

@@ -21,6 +21,7 @@ from torchrl.data.postprocs import MultiStep
 from torchrl.envs import TransformedEnv
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
+from atnet_rl.agents.background_eval import BackgroundEvaluator, EvaluationSettings
 from atnet_rl.agents.collectors import RayCluster
 from atnet_rl.agents.ddpg import Learner, forced_per_update
 from atnet_rl.agents.expert_video import ExpertVideo
@@ -49,13 +50,16 @@ from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 @dataclass
 class Envs:
     """What :func:`make_envs` builds: the state's embedding ``net``, the ``train`` env (or the
-    collector processes' factories), the ``eval`` env, and with ``refresh`` the ``reward_net``
-    that embeds for the reward alone (shared by both envs; ``None`` without refresh)."""
+    collector processes' factories), the ``eval`` env, with ``refresh`` the ``reward_net``
+    that embeds for the reward alone (shared by both envs; ``None`` without refresh), and
+    without it ``eval_factory``, a picklable factory of the eval env for another process
+    (without the ``eval.select_cameras``)."""
 
     net: EmbeddingNet
     train: TransformedEnv | list[Callable[[], TransformedEnv]]
     eval: TransformedEnv
     reward_net: EmbeddingNet | None = None
+    eval_factory: Callable[[], TransformedEnv] | None = None
 
 
 def make_envs(
@@ -113,7 +117,10 @@ def make_envs(
     eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target,
                              reward_net=reward_net, extra_cameras=tuple(cfg.eval.select_cameras),
                              **common)
-    return Envs(net, train_env, eval_env, reward_net)
+    eval_factory = None if refresh else functools.partial(
+        make_worker_env, net.checkpoint(), target, seed=None, num_threads=cfg.num_threads,
+        **common)
+    return Envs(net, train_env, eval_env, reward_net, eval_factory)
 
 
 def make_reward_ensemble(
@@ -166,6 +173,18 @@ def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path
         steps_per_sequence=e.steps_per_sequence or defaults.data.steps_per_sequence,
         lr=r.lr, reg_lambda=defaults.loss.reg_lambda, gamma=cfg.loss.gamma, seed=cfg.seed,
         align_successes=r.align_successes)
+
+
+def make_background_eval(cfg: DictConfig, envs: Envs, actor: torch.nn.Module,
+                         settings: EvaluationSettings) -> BackgroundEvaluator | None:
+    """The evaluations during training in a second process (``eval.background``); ``None``
+    when they run in the learner's process: background off, no evaluations during training,
+    or a reward they cannot see from there (``refresh.every_frames``, which changes it during
+    the run, and ``eval.select_cameras``, whose scores need the learner's networks)."""
+    e = cfg.eval
+    if not e.background or not e.every_frames or e.select_cameras or envs.eval_factory is None:
+        return None
+    return BackgroundEvaluator(envs.eval_factory, actor, settings, num_threads=cfg.num_threads)
 
 
 def make_cluster(cfg: DictConfig) -> RayCluster:

@@ -112,6 +112,7 @@ def evaluate_policy(
     pixels_key: str = "pixels",
     seed: int | None = None,
     scorers: Mapping[str, Callable[[TensorDictBase], float]] | None = None,
+    progress: bool = True,
 ) -> EvaluationResult:
     """Runs ``episodes`` rollouts with the deterministic (noise-free) ``actor``.
 
@@ -133,6 +134,7 @@ def evaluate_policy(
         scorers (mapping, optional): name -> a function of an episode's rollout that returns a
             number (:class:`~atnet_rl.agents.selection.ViewReturn`), kept per episode in
             ``view_returns``.
+        progress (bool): show a progress bar of the episodes.
     """
     if episodes < 1:
         raise ValueError(f"eval episodes must be >= 1, got {episodes}")
@@ -142,7 +144,7 @@ def evaluate_policy(
     if seed is not None:
         env.set_seed(seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for episode in tqdm.trange(episodes, desc="eval", leave=False):
+        for episode in tqdm.trange(episodes, desc="eval", leave=False, disable=not progress):
             rollout = env.rollout(max_steps, actor, break_when_any_done=True)
             returns.append(float(rollout["next", "reward"].sum()))
             beads.append(float(rollout["next", "beads_in_target"][-1]))

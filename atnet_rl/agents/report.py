@@ -30,7 +30,10 @@ EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)  # then each selection camera'
 def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
     """Frames per second and where the DDPG time went (seconds, over all resumes); collection
     includes pushing the policy weights to the collectors, and ``collector_start_s`` is the
-    time to build the collectors (processes, a Ray cluster, the workers' envs)."""
+    time to build the collectors (processes, a Ray cluster, the workers' envs); ``eval_s`` is
+    the time the learner spent on the evaluations during training (with ``eval.background``
+    waiting for them) and the final one, ``eval_worker_s`` the background process's time on
+    them."""
     s = timer.seconds
     collect, learning = s.get("collect", 0.0), s.get("learning", 0.0)
     return {
@@ -38,6 +41,7 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
         "collect_s": collect,
         "learning_s": learning,
         "eval_s": s.get("eval", 0.0),
+        "eval_worker_s": s.get("eval_worker", 0.0),
         "refresh_s": s.get("refresh", 0.0),
         "collector_start_s": s.get("collector_start", 0.0),
         "env_frames_per_second": frames / collect if collect else 0.0,
@@ -137,6 +141,8 @@ def print_report(result: dict[str, Any]) -> None:
               f"{format_seconds(t['collector_start_s'])}, collection "
               f"{format_seconds(t['collect_s'])}, learning {format_seconds(t['learning_s'])}, "
               f"evaluation {format_seconds(t['eval_s'])}"
+              + (f" (+ {format_seconds(t['eval_worker_s'])} in the background)"
+                 if t["eval_worker_s"] else "")
               + (f", refreshes {format_seconds(t['refresh_s'])}" if t["refresh_s"] else ""))
         for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint",
                     "reward_embedding"):

@@ -180,6 +180,9 @@ logger:
 eval:
   episodes: 10              # deterministic episodes of each evaluation during training (same start poses)
   every_frames: 2000        # evaluate every so many frames (0: only at the end)
+  background: true          # run those evaluations in a second process while training goes on (the same
+                            # numbers; the learner waits only if one is not done by the next). In the
+                            # learner's process with refresh.every_frames or eval.select_cameras set
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at), of any population member;
                             # false: member 0's last actor
