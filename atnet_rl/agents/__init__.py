@@ -18,6 +18,8 @@
 - :mod:`~atnet_rl.agents.expert_video`: reading, checking and recording the expert video.
 - :mod:`~atnet_rl.agents.policy_evaluation`: deterministic evaluation, joint-trajectory
   distance, the side-by-side video.
+- :mod:`~atnet_rl.agents.background_eval`: the evaluations during training in a second
+  process, while the learner goes on (``eval.background``).
 - :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint file.
 - :mod:`~atnet_rl.agents.throughput`: stage timers.
 - :mod:`~atnet_rl.agents.stages`, :mod:`~atnet_rl.agents.report`: the recipe's stages before
