@@ -1,11 +1,11 @@
 """Env frames per second with learning, and the start-up cost, of each ``collector.backend``.
 
 Runs ``recipes/ddpg_pour.py`` once per setting, each in a fresh process, with the same budget
-(``--frames`` frames in 160-frame batches, the same number of updates), the ``joints`` reward
-(no embedding training; the embedding of ``--checkpoint`` is still computed for the state) and no
-evaluation during training, then prints each run's ``throughput.json`` side by side. With
-``--reward default`` the runs pay the default run's reward instead: the shipped embedding and
-the worst case with its shipped ensemble, three embeddings per frame.
+(``--frames`` frames in 160-frame batches, one agent, the same number of updates), the
+``joints`` reward (no embedding training; the embedding of ``--checkpoint`` is still computed
+for the state) and no evaluation during training, then prints each run's ``throughput.json``
+side by side. With ``--reward default`` the runs pay the default run's reward instead: the
+shipped embedding and the worst case with its shipped ensemble, three embeddings per frame.
 
 - ``single``, 1 worker: TorchRL's ``Collector``, env and embedding in the learner's process;
 - ``single``, 2 ParallelEnv workers: the embedding once, in the learner's process;
@@ -71,7 +71,8 @@ def run_setting(run_name: str, backend: str, extra: list[str], args: argparse.Na
     overrides = [
         *reward, f"collector.total_frames={args.frames}",
         f"collector.frames_per_batch={BATCH}", f"collector.backend={backend}", *extra,
-        "eval.every_frames=0", "eval.final_episodes=1", "logger.use_wandb=false",
+        "population.size=1", "eval.every_frames=0", "eval.final_episodes=1",
+        "logger.use_wandb=false",
         f"run.checkpoint_every_frames={args.frames}", f"run.root={run_root}",
         f"run.name={run_name}",
     ]

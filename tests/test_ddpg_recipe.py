@@ -75,7 +75,7 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
         "embedding.overrides=[data.window=12,train.progress=false]",
         f"collector.total_frames={4 * STEPS}", f"collector.frames_per_batch={STEPS}",
         f"collector.init_random_frames={STEPS}", "buffer.batch_size=8", "buffer.capacity=500",
-        "network.hidden_sizes=[16,16]", "exploration.annealing_frames=100",
+        "network.hidden_sizes=[16,16]", "exploration.annealing_frames=100", "population.size=1",
         f"eval.every_frames={2 * STEPS}", "eval.episodes=2", "eval.final_episodes=1",
         "logger.use_wandb=false", f"run.checkpoint_every_frames={2 * STEPS}",
         f"run.root={run_root}", f"demos.root={shared}/demos", f"embedding.output_root={shared}/emb",

@@ -1,7 +1,8 @@
 # DDPG on the pour world with an AT-Net (or TCN) expert-alignment reward (paper Section II-C).
 # Every key is overridable: `python recipes/ddpg_pour.py collector.total_frames=2000 seed=3`;
 # `preset=paper` applies the `presets.paper` block below (then the other overrides).
-# Defaults: the whole pipeline in about a quarter of an hour on two CPU cores.
+# Defaults: the whole pipeline in about 25 minutes on two CPU cores: two agents, 40000 frames, the
+# budget measured to pour on seeds 0-5 (preset=single: one agent, 20000 frames, 10 minutes, pours on 3 of 6).
 
 seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
 num_threads: 1              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default.
@@ -141,17 +142,18 @@ exploration:
                             # reset); 1.0: the per-step process, stationary std sigma / sqrt(2 theta)
 
 population:                 # beyond the paper: several agents in one run (atnet_rl.agents.population)
-  size: 1                   # actor-critic pairs learning side by side from one replay buffer, each collecting
+  size: 2                   # actor-critic pairs learning side by side from one replay buffer, each collecting
                             # every size-th collector batch with the exploration noise above; every evaluation
-                            # scores each, and the kept actor is the best of any. 1: the plain DDPG run. Costs
-                            # size x the updates and the evaluations, not more frames. Measured (docs/results.md):
-                            # 2 gives 32 of 60 held-out pours on seeds 0-5 against 30; with 40000 frames
-                            # (preset=population) 10, 9, 9, 10, 10, 10 of 10 on seeds 0-5
+                            # scores each, and the kept actor is the best of any. 1: the plain DDPG run (the
+                            # paper's). Costs size x the updates and the evaluations, not more frames. Measured
+                            # (docs/results.md, "A population of agents"), held-out pours of 10 on seeds 0-5:
+                            # 2 with 40000 frames (the default) 10, 9, 9, 10, 10, 10; 1 with 20000 (preset=single)
+                            # 10, 8, 0, 2, 10, 0; 2 with 20000 3, 1, 10, 10, 7, 1
 collector:
   backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,
                             # num_collectors processes each with its own env and embedding network; ray: its
                             # RayCollector, the same on a Ray cluster (pip install -e ".[distributed]")
-  total_frames: 20000       # env frames to collect (250 episodes of 80 steps)
+  total_frames: 40000       # env frames to collect (500 episodes of 80 steps, 250 per agent)
   frames_per_batch: 80      # frames per collector batch (per iteration of the training loop), all collectors
                             # together; a multiple of num_workers * num_collectors
   init_random_frames: 1000  # uniformly random actions first
@@ -195,17 +197,19 @@ eval:
   video_fps: 20             # frame rate of the side-by-side video
 
 presets:
-  population:               # the budget that pours on seeds 0-5 (10, 9, 9, 10, 10, 10 of 10 held-out start poses;
-                            # docs/results.md, "A population of agents"): two agents, twice the frames,
-                            # 35 minutes on two idle cores
+  single:                   # one agent, 20000 frames: the default before two agents, with which most tables of
+                            # docs/results.md and docs/quickstart.md were measured (their "default", "one agent");
+                            # pours on 10, 8, 0, 2, 10, 0 of 10 held-out start poses on seeds 0-5; 10 minutes
     population:
-      size: 2
+      size: 1
     collector:
-      total_frames: 40000
+      total_frames: 20000
     run:
-      name: population
+      name: single
   paper:                    # the paper's scale: GPU or a long night
     num_threads: 0
+    population:
+      size: 1               # the paper's one DDPG agent
     env:
       image_size: 299
     demos:
