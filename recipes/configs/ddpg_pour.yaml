@@ -2,7 +2,7 @@
 # Every key is overridable: `python recipes/ddpg_pour.py collector.total_frames=2000 seed=3`;
 # `preset=paper` applies the `presets.paper` block below (then the other overrides).
 # Defaults: the whole pipeline in about 25 minutes on two CPU cores: two agents, 40000 frames, the
-# budget measured to pour on seeds 0-5 (preset=single: one agent, 20000 frames, 10 minutes, pours on 3 of 6).
+# budget measured to pour on seeds 0-5 (preset=single: one agent, 20000 frames, 11 minutes, pours on 3 of 6).
 
 seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
 num_threads: 1              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default.
@@ -199,7 +199,7 @@ eval:
 presets:
   single:                   # one agent, 20000 frames: the default before two agents, with which most tables of
                             # docs/results.md and docs/quickstart.md were measured (their "default", "one agent");
-                            # pours on 10, 8, 0, 2, 10, 0 of 10 held-out start poses on seeds 0-5; 10 minutes
+                            # pours on 10, 8, 0, 2, 10, 0 of 10 held-out start poses on seeds 0-5; 11 minutes
     population:
       size: 1
     collector:
