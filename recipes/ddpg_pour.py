@@ -177,6 +177,13 @@ def train_ddpg(
         timer.add("eval_worker", seconds)
         return keep(request, members)
 
+    def save() -> None:
+        pending = background.pending if background is not None else None
+        checkpoint.save(buffer, progress.frames, exploration=policy[-1], progress=progress,
+                        best_actor=best, embedding_digest=embedding_digest,
+                        pending_evaluation=None if pending is None else pending.state_dict(),
+                        **population.learner_parts(), **parts)
+
     def rescore(weights: dict[str, torch.Tensor]) -> float:
         """The evaluation score of ``weights`` under the reward as it is now."""
         current = copy.deepcopy(actor.state_dict())
@@ -235,20 +242,21 @@ def train_ddpg(
                         evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET,
                                  member=k).summary() for k in range(population.size)]))
         if background is not None and background.pending is not None \
-                and progress.frames >= total_frames:  # so that the last checkpoint holds it
+                and progress.frames >= total_frames:  # so that the last checkpoint holds its result
             with timer.stage("eval"):
                 logger.log(collect_background(), step=progress.frames)
         logger.log(metrics, step=progress.frames)
         progress.seconds = timer.state_dict()
         if progress.frames % save_every < frames_per_batch or progress.frames >= total_frames:
-            checkpoint.save(buffer, progress.frames, exploration=policy[-1], progress=progress,
-                            best_actor=best, embedding_digest=embedding_digest,
-                            pending_evaluation=background.pending.state_dict()
-                            if background is not None and background.pending is not None
-                            else None, **population.learner_parts(), **parts)
+            save()
         start = time.perf_counter()
     bar.close()
     if background is not None:
+        if background.pending is not None:  # resumed with a budget that ended at the checkpoint
+            with timer.stage("eval"):
+                logger.log(collect_background(), step=progress.frames)
+            progress.seconds = timer.state_dict()
+            save()
         background.close()
     if collector is not None:
         collector.shutdown()

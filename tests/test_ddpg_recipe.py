@@ -216,6 +216,14 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
     assert [e["frames"] for e in stored["progress"]["evaluations"]] == list(
         range(2 * STEPS, due["frames"], 2 * STEPS))
 
+    # a budget that ends at the checkpoint keeps the evaluation that was under way, and so
+    # does the checkpoint
+    run_recipe(*tiny(shared, tmp_path, "run.name=killed", "reward.source=joints",
+                     f"collector.total_frames={due['frames']}"))
+    ended = json.loads((run / "eval.json").read_text())["evaluations"]
+    assert ended == inline["evaluations"][:len(ended)] and ended[-1]["frames"] == due["frames"]
+    assert load_training_state(run / "checkpoint.pt")["pending_evaluation"] is None
+
     out = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *frames))
     assert f"resuming from {run / 'checkpoint.pt'} at {due['frames']} frames" in out.stdout
     assert eval_numbers(run) == eval_numbers(tmp_path / "inline")
@@ -223,9 +231,13 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
     assert json.loads((run / "throughput.json").read_text())["eval_worker_s"] > 0
     with open(run / "metrics.csv") as f:
         rows = [r for r in csv.DictReader(f) if r["eval_frames"]]
-    # each evaluation is logged once, at the next evaluation point (the last one at the end)
-    assert [(int(r["step"]), int(float(r["eval_frames"]))) for r in rows] == [
-        (2 * STEPS * (k + 1), 2 * STEPS * k) for k in range(1, 5)] + [(10 * STEPS, 10 * STEPS)]
+    # each evaluation is logged once, at the next evaluation point (the last one at the end;
+    # the one under way at the kill at the end of the shorter run)
+    steps = [(int(r["step"]), int(float(r["eval_frames"]))) for r in rows]
+    k0 = due["frames"] // (2 * STEPS)
+    assert steps == [(2 * STEPS * (k + 1), 2 * STEPS * k) for k in range(1, k0)] + [
+        (due["frames"], due["frames"])] + [(2 * STEPS * (k + 1), 2 * STEPS * k)
+                                           for k in range(k0 + 1, 5)] + [(10 * STEPS, 10 * STEPS)]
 
 
 def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path):
