@@ -187,6 +187,24 @@ def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp
     assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
 
 
+def alive() -> set[int]:
+    """The process ids running now (Linux)."""
+    return {int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()}
+
+
+def children(pid: int) -> set[int]:
+    """The ids of the processes whose parent is ``pid`` (Linux)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the process ended meanwhile
+            continue
+        if int(fields[1]) == pid:
+            found.add(int(stat.parent.name))
+    return found
+
+
 def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resubmits_one(
         shared, tmp_path):
     """eval.background runs the evaluations in a second process: the same numbers as in the
@@ -208,8 +226,12 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
     while not (run / "checkpoint.pt").is_file() and process.poll() is None \
             and time.monotonic() < deadline:
         time.sleep(0.02)
+    workers = children(process.pid)  # the background evaluation's process
     process.kill()
     process.wait()
+    while workers & alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not workers & alive(), "the evaluation process outlived its killed learner"
     stored = load_training_state(run / "checkpoint.pt")
     due = stored["pending_evaluation"]  # the checkpoint after an evaluation point holds it
     assert due is not None and due["frames"] == stored["progress"]["frames"] < 10 * STEPS
