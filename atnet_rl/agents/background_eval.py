@@ -44,7 +44,7 @@ from torchrl.envs import EnvBase
 
 from atnet_rl.agents.policy_evaluation import evaluate_policy
 
-POLL_SECONDS = 1.0  # how often a waiting learner (an idle worker) checks that the other is alive
+POLL_SECONDS = 1.0  # how often a waiting learner checks that the worker is still alive
 
 
 @dataclass(frozen=True)
@@ -92,28 +92,16 @@ def evaluate_request(env: EnvBase, actor: torch.nn.Module, request: EvaluationRe
     return summaries
 
 
-def _next_request(requests: multiprocessing.Queue) -> dict[str, Any] | None:
-    """The next request's state; ``None`` when the learner says stop or is gone (a killed
-    learner cannot say it, and the worker must not outlive it)."""
-    parent = multiprocessing.parent_process()
-    while True:
-        try:
-            return requests.get(timeout=POLL_SECONDS)
-        except queue.Empty:
-            if parent is not None and not parent.is_alive():
-                return None
-
-
 def _serve(make_env: Callable[[], EnvBase], actor: torch.nn.Module,
            settings: EvaluationSettings, num_threads: int,
            requests: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
-    """The worker's loop: one result per request, until a ``None`` request or the learner's
-    end."""
+    """The worker's loop: one result per request, until a ``None`` request. A killed learner
+    closes the queues' other ends: the worker's next read fails and it ends."""
     try:
         if num_threads > 0:
             torch.set_num_threads(num_threads)
         env = make_env()
-        while (state := _next_request(requests)) is not None:
+        while (state := requests.get()) is not None:
             request = EvaluationRequest.from_state_dict(state)
             start = time.perf_counter()
             summaries = evaluate_request(env, actor, request, settings, progress=False)
