@@ -156,10 +156,11 @@ def train_ddpg(
     if state is not None:  # after the collector, which draws from torch's RNG when it is built
         torch.set_rng_state(state["torch_rng"])
 
-    def evaluate(episodes: int, seed: int, keep_frames: bool = False, member: int = 0):
+    def evaluate(episodes: int = settings.episodes, seed: int = settings.seed,
+                 keep_frames: bool = False, member: int = 0):
         return evaluate_policy(eval_env, population.actors[member], episodes,
-                               cfg.env.max_episode_steps, expert.joint_pos,
-                               cfg.eval.success_threshold,
+                               settings.max_steps, settings.expert_joint_pos,
+                               settings.success_threshold,
                                keep_frames=keep_frames, seed=seed, scorers=scorers)
 
     def keep(request: EvaluationRequest, members: list[dict[str, Any]]) -> dict[str, float]:
@@ -188,8 +189,7 @@ def train_ddpg(
         """The evaluation score of ``weights`` under the reward as it is now."""
         current = copy.deepcopy(actor.state_dict())
         actor.load_state_dict(weights)
-        score = evaluate(cfg.eval.episodes,
-                         cfg.seed + EVAL_SEED_OFFSET).summary()["selection_score"]
+        score = evaluate().summary()["selection_score"]
         actor.load_state_dict(current)
         return score
 
@@ -238,9 +238,8 @@ def train_ddpg(
                     if refresh is not None and best.weights is not None \
                             and best.reward_version != refresh.count:
                         best.score, best.reward_version = rescore(best.weights), refresh.count
-                    metrics.update(keep(request, [
-                        evaluate(cfg.eval.episodes, cfg.seed + EVAL_SEED_OFFSET,
-                                 member=k).summary() for k in range(population.size)]))
+                    metrics.update(keep(request, [evaluate(member=k).summary()
+                                                  for k in range(population.size)]))
         if background is not None and background.pending is not None \
                 and progress.frames >= total_frames:  # so that the last checkpoint holds its result
             with timer.stage("eval"):

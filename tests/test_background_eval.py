@@ -56,8 +56,7 @@ def test_an_evaluation_that_raises_in_the_worker_is_raised_with_its_traceback():
 def test_a_worker_that_dies_is_named_with_its_exit_code():
     evaluator = BackgroundEvaluator(functools.partial(os._exit, 3), actor(), SETTINGS)
     try:
-        evaluator.load_state_dict({"pending": EvaluationRequest.of(160, [actor()]).state_dict()})
-        assert evaluator.pending is not None and evaluator.pending.frames == 160
+        evaluator.submit(EvaluationRequest.of(160, [actor()]))
         with pytest.raises(RuntimeError, match=r"process died \(exit code 3\) during the "
                                                "evaluation at 160 frames"):
             evaluator.collect()

@@ -238,6 +238,10 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
     assert [e["frames"] for e in stored["progress"]["evaluations"]] == list(
         range(2 * STEPS, due["frames"], 2 * STEPS))
 
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *frames,
+                               "eval.background=false"), check=False)
+    assert refused.returncode != 0 and "resume with eval.background=true" in refused.stderr
+
     # a budget that ends at the checkpoint keeps the evaluation that was under way, and so
     # does the checkpoint
     run_recipe(*tiny(shared, tmp_path, "run.name=killed", "reward.source=joints",

@@ -176,14 +176,6 @@ class BackgroundEvaluator:
                                f"expected {request.frames}")
         return request, summaries, seconds
 
-    def state_dict(self) -> dict[str, Any]:
-        return {"pending": None if self.pending is None else self.pending.state_dict()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Submits the checkpoint's pending evaluation again."""
-        if state.get("pending") is not None:
-            self.submit(EvaluationRequest.from_state_dict(state["pending"]))
-
     def close(self) -> None:
         """Stops the worker (a pending evaluation is dropped)."""
         if self._process.is_alive():
