@@ -9,6 +9,8 @@ shipped embedding and the worst case with its shipped ensemble, three embeddings
 
 - ``single``, 1 worker: TorchRL's ``Collector``, env and embedding in the learner's process;
 - ``single``, 2 ParallelEnv workers: the embedding once, in the learner's process;
+- ``pipelined``, 1 worker: TorchRL's ``Collector`` in a second process, one batch ahead, which
+  collects the next batch while the learner learns;
 - ``multi_sync``, 2 collectors: two processes, each with its env, embedding and policy copy;
 - ``ray``, 2 workers: the same in two Ray actors on a local cluster started by the run.
 
@@ -41,6 +43,7 @@ BATCH = 160  # two 80-step episodes: one per worker of the two-worker settings
 SETTINGS = {  # run name: (what the table calls it, backend, overrides)
     "single_1": ("single, 1 worker", "single", []),
     "single_2": ("single, 2 ParallelEnv workers", "single", ["collector.num_workers=2"]),
+    "pipelined_1": ("pipelined, 1 worker process", "pipelined", []),
     "multi_sync_2": ("multi_sync, 2 collectors", "multi_sync", ["collector.num_collectors=2"]),
     "ray_2": ("ray, 2 workers (local cluster)", "ray",
               ["collector.num_collectors=2", "collector.ray.num_cpus=2"]),
@@ -50,7 +53,8 @@ SETTINGS = {  # run name: (what the table calls it, backend, overrides)
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=4000, help="env frames per setting")
-    parser.add_argument("--backends", nargs="+", default=["single", "multi_sync", "ray"],
+    parser.add_argument("--backends", nargs="+",
+                        default=["single", "pipelined", "multi_sync", "ray"],
                         help="the settings of these backends only")
     parser.add_argument("--checkpoint", type=Path, default=shipped_checkpoint("atnet"),
                         help="an AT-Net checkpoint at 64 px (default: the shipped one)")

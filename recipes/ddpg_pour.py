@@ -35,6 +35,7 @@ from atnet_rl.agents import (
     NOT_FOR_BUFFER,
     BestActor,
     ExpertVideo,
+    PipelinedCollector,
     Progress,
     StageTimer,
     TrainingCheckpoint,
@@ -152,7 +153,9 @@ def train_ddpg(
             collector = make_collector(
                 train_env, policy, frames_per_batch, total_frames - progress.frames,
                 max(cfg.collector.init_random_frames - progress.frames, 0),
-                backend=cfg.collector.backend, cluster=make_cluster(cfg))
+                backend=cfg.collector.backend, cluster=make_cluster(cfg), seed=cfg.seed,
+                first_batch=progress.frames // frames_per_batch,
+                in_flight=state.get("collector_in_flight") if state is not None else None)
     if state is not None:  # after the collector, which draws from torch's RNG when it is built
         torch.set_rng_state(state["torch_rng"])
 
@@ -183,6 +186,7 @@ def train_ddpg(
         checkpoint.save(buffer, progress.frames, exploration=policy[-1], progress=progress,
                         best_actor=best, embedding_digest=embedding_digest,
                         pending_evaluation=None if pending is None else pending.state_dict(),
+                        collector_in_flight=collector.state_dict() if ahead else None,
                         **population.learner_parts(), **parts)
 
     def rescore(weights: dict[str, torch.Tensor]) -> float:
@@ -199,12 +203,18 @@ def train_ddpg(
     start = time.perf_counter()
     # Not `collector or ()`: truth-testing calls len(collector), which TorchRL 0.14.1's
     # RayCollector cannot answer (it never sets requested_frames_per_batch).
+    ahead = isinstance(collector, PipelinedCollector)
     for data in collector if collector is not None else ():
         timer.add("collect", time.perf_counter() - start)
         policy[-1].step(data.numel())
+        member = population.member_of_batch(progress.frames // frames_per_batch)
+        if ahead:  # the next batch now, collected while this one is learned from
+            timer.add("collect_worker", collector.batch_seconds)
+            population.collect_with(population.member_of_batch(
+                progress.frames // frames_per_batch + 1))
+            collector.update_policy_weights_()
         bar.update(data.numel())
-        for episode in progress.add_batch(data, population.collecting
-                                          if population.size > 1 else None):
+        for episode in progress.add_batch(data, member if population.size > 1 else None):
             logger.log(episode, step=progress.frames)
         if refresh is not None:
             data.set(FRAME_INDEX_KEY, refresh.add_batch(data))
@@ -219,12 +229,13 @@ def train_ddpg(
                 with timer.stage("refresh"):
                     metrics.update(refresh.refresh(buffer))
         # The next batch is collected with the weights just learned, of the member whose turn
-        # it is (the single backend runs this very policy; the others get a copy of its weights
-        # now, a cost of collection).
-        with timer.stage("collect"):
-            population.collect_with(population.member_of_batch(progress.frames
-                                                               // frames_per_batch))
-            collector.update_policy_weights_()
+        # it is (the single backend runs this very policy; multi_sync and ray get a copy of its
+        # weights now, a cost of collection; pipelined got its copy above).
+        if not ahead:
+            with timer.stage("collect"):
+                population.collect_with(population.member_of_batch(progress.frames
+                                                                   // frames_per_batch))
+                collector.update_policy_weights_()
         if every and progress.frames % every < frames_per_batch:
             with timer.stage("eval"):
                 request = EvaluationRequest.of(progress.frames, population.actors)

@@ -46,8 +46,8 @@ def test_an_evaluation_that_raises_in_the_worker_is_raised_with_its_traceback():
         evaluator.submit(EvaluationRequest.of(80, [actor()]))
         with pytest.raises(RuntimeError, match="at 80 frames is still pending"):
             evaluator.submit(EvaluationRequest.of(160, [actor()]))
-        with pytest.raises(RuntimeError, match="(?s)at 80 frames failed in its process.*"
-                                               "ZeroDivisionError"):
+        with pytest.raises(RuntimeError, match="(?s)at 80 frames failed in the background "
+                                               "evaluation process.*ZeroDivisionError"):
             evaluator.collect()
     finally:
         evaluator.close()

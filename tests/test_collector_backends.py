@@ -7,6 +7,7 @@ Every run collects two 24-frame batches with two collector processes (one 12-ste
 per batch), so ``check_outputs`` of the recipe's own tests holds for every backend.
 """
 
+import copy
 import pickle
 import socket
 import sys
@@ -204,6 +205,74 @@ def test_ray_backend_on_a_local_cluster(shared, tmp_path):
     assert eval_numbers(tmp_path / "ray") == eval_numbers(tmp_path / "ms")
 
 
+PIPELINED = ("collector.backend=pipelined", f"collector.frames_per_batch={STEPS}",
+             "reward.source=joints")
+
+
+def pipelined_batches(shared: Path, before: float, after: float) -> tuple[list, list, list]:
+    """Two batches of the pipelined collector running the bare actor (no exploration noise).
+    After each batch the actor's weights are multiplied by ``before``, the next batch is asked
+    for, and they are multiplied by ``after``. Returns the batches and the actors as asked for
+    and as after."""
+    cfg = load_config(CONFIG, tiny(shared, shared / "runs", *PIPELINED), schema=DDPGConfig)
+    expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
+    checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
+    envs = make_envs(cfg, checkpoint, expert)
+    actor = make_agent(cfg, envs.eval)[0]
+    envs.eval.close()
+    collector = make_collector(envs.train, actor, STEPS, 2 * STEPS, 0, backend="pipelined")
+    # the worker holds a copy: spawning did not move the actor's own tensors to shared memory
+    assert not any(param.is_shared() for param in actor.parameters())
+    batches, asked, later = [], [], []
+    try:
+        for data in collector:
+            batches.append(data)
+            with torch.no_grad():
+                for param in actor.parameters():
+                    param.mul_(before)
+            asked.append(copy.deepcopy(actor))
+            collector.update_policy_weights_()  # after the last batch: kept, not sent
+            with torch.no_grad():
+                for param in actor.parameters():
+                    param.mul_(after)
+            later.append(copy.deepcopy(actor))
+    finally:
+        collector.shutdown()
+    assert collector.state_dict()["batch"] == 2
+    return batches, asked, later
+
+
+def actions_of(actor, batch):
+    with torch.no_grad():
+        return actor(batch.select("observation").clone())["action"]
+
+
+def test_pipelined_collects_each_batch_with_the_weights_it_was_asked_for(shared):
+    (first, second), (asked, _), (later, _) = pipelined_batches(shared, 2.0, 0.25)
+    # replayed on the whole batch at once: equal to float rounding (the worker acted per step)
+    torch.testing.assert_close(second["action"], actions_of(asked, second), rtol=0, atol=1e-6)
+    assert not torch.allclose(second["action"], actions_of(later, second), atol=1e-3)
+    # what happens to the weights after the request changes nothing; the seeds are the same
+    (again, other), _, _ = pipelined_batches(shared, 2.0, 4.0)
+    assert torch.equal(again["action"], first["action"])
+    assert torch.equal(other["action"], second["action"])
+
+
+def test_pipelined_run_continued_gives_the_uninterrupted_numbers(shared, tmp_path):
+    """A run continued with a larger budget collects its next batch with the weights stored
+    for it (those the uninterrupted run asked for it with), and ends with the same numbers."""
+    run = ("run.name=p", *PIPELINED)
+    run_recipe(*tiny(shared, tmp_path / "parts", *run, f"collector.total_frames={2 * STEPS}"))
+    half = load_training_state(tmp_path / "parts" / "p" / "checkpoint.pt")
+    assert half["collector_in_flight"]["batch"] == 2
+    out = run_recipe(*tiny(shared, tmp_path / "parts", *run))
+    assert "resuming from" in out.stdout
+    check_outputs(tmp_path / "parts" / "p", out.stdout)
+    assert "in the collector process" in out.stdout
+    run_recipe(*tiny(shared, tmp_path / "whole", *run))
+    assert eval_numbers(tmp_path / "parts" / "p") == eval_numbers(tmp_path / "whole" / "p")
+
+
 def test_null_address_starts_a_local_cluster_rather_than_joining_one():
     # address=None would make ray.init join RAY_ADDRESS's cluster or one `ray start` runs here
     assert RayCluster(None, 2).init_config() == {"address": "local", "num_cpus": 2,
@@ -239,8 +308,10 @@ def test_ray_address_that_does_not_answer_is_named(tmp_path):
 
 
 @pytest.mark.parametrize(("extra", "message"), [
-    (("collector.backend=threads",), r"one of \['single', 'multi_sync', 'ray'\]"),
+    (("collector.backend=threads",), r"one of \['single', 'pipelined', 'multi_sync', 'ray'\]"),
     (("collector.num_collectors=2",), "needs collector.backend=multi_sync or ray"),
+    (("collector.backend=pipelined", "collector.num_collectors=2"),
+     "the pipelined backend scales with collector.num_workers"),
     (("collector.backend=multi_sync", "collector.num_collectors=2",
       "collector.frames_per_batch=18", "collector.num_workers=2"),
      "multiple of collector.num_workers=2 times collector.num_collectors=2"),

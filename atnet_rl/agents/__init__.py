@@ -14,12 +14,14 @@
 - :mod:`~atnet_rl.agents.population`: several actor-critic pairs that take turns collecting and
   all learn from one replay buffer (``population.size``, beyond the paper).
 - :mod:`~atnet_rl.agents.collectors`: the collector of each ``collector.backend`` (one process,
-  several processes, a Ray cluster) and the checks of the backend's inputs.
+  a second process one batch ahead, several processes, a Ray cluster) and the checks of the
+  backend's inputs.
 - :mod:`~atnet_rl.agents.expert_video`: reading, checking and recording the expert video.
 - :mod:`~atnet_rl.agents.policy_evaluation`: deterministic evaluation, joint-trajectory
   distance, the side-by-side video.
 - :mod:`~atnet_rl.agents.background_eval`: the evaluations during training in a second
   process, while the learner goes on (``eval.background``).
+- :mod:`~atnet_rl.agents.worker`: the spawned process those two run in.
 - :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint file.
 - :mod:`~atnet_rl.agents.throughput`: stage timers.
 - :mod:`~atnet_rl.agents.stages`, :mod:`~atnet_rl.agents.report`: the recipe's stages before
@@ -29,6 +31,7 @@
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
 from atnet_rl.agents.collectors import (
     BACKENDS,
+    PipelinedCollector,
     RayCluster,
     check_address_answers,
     check_backend,
@@ -89,6 +92,7 @@ __all__ = [
     "ExpertVideoError",
     "ExtraViews",
     "Learner",
+    "PipelinedCollector",
     "Population",
     "Progress",
     "RayCluster",

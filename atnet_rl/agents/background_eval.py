@@ -30,10 +30,8 @@ Examples:
 from __future__ import annotations
 
 import copy
-import multiprocessing
-import queue
+import functools
 import time
-import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -43,8 +41,7 @@ import torch
 from torchrl.envs import EnvBase
 
 from atnet_rl.agents.policy_evaluation import evaluate_policy
-
-POLL_SECONDS = 1.0  # how often a waiting learner checks that the worker is still alive
+from atnet_rl.agents.worker import Worker
 
 
 @dataclass(frozen=True)
@@ -92,23 +89,19 @@ def evaluate_request(env: EnvBase, actor: torch.nn.Module, request: EvaluationRe
     return summaries
 
 
-def _serve(make_env: Callable[[], EnvBase], actor: torch.nn.Module,
-           settings: EvaluationSettings, num_threads: int,
-           requests: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
-    """The worker's loop: one result per request, until a ``None`` request. A killed learner
-    closes the queues' other ends: the worker's next read fails and it ends."""
-    try:
-        if num_threads > 0:
-            torch.set_num_threads(num_threads)
-        env = make_env()
-        while (state := requests.get()) is not None:
-            request = EvaluationRequest.from_state_dict(state)
-            start = time.perf_counter()
-            summaries = evaluate_request(env, actor, request, settings, progress=False)
-            results.put(("done", request.frames, summaries, time.perf_counter() - start))
-        env.close()
-    except BaseException:  # the learner re-raises it with the worker's traceback
-        results.put(("error", traceback.format_exc()))
+def _evaluation_server(make_env: Callable[[], EnvBase], actor: torch.nn.Module,
+                       settings: EvaluationSettings) -> Callable[[dict[str, Any]], tuple]:
+    """Builds, in the worker, the function that answers one request's state dict with its
+    frame count, each member's summary and the seconds it took."""
+    env = make_env()
+
+    def evaluate(state: dict[str, Any]) -> tuple[int, list[dict[str, Any]], float]:
+        request = EvaluationRequest.from_state_dict(state)
+        start = time.perf_counter()
+        summaries = evaluate_request(env, actor, request, settings, progress=False)
+        return request.frames, summaries, time.perf_counter() - start
+
+    return evaluate
 
 
 class BackgroundEvaluator:
@@ -128,13 +121,9 @@ class BackgroundEvaluator:
 
     def __init__(self, make_env: Callable[[], EnvBase], actor: torch.nn.Module,
                  settings: EvaluationSettings, num_threads: int = 1):
-        context = multiprocessing.get_context("spawn")  # a forked torch process can deadlock
-        self._requests, self._results = context.Queue(), context.Queue()
-        self._process = context.Process(
-            target=_serve, name="background-eval", daemon=True,
-            args=(make_env, copy.deepcopy(actor), settings, num_threads, self._requests,
-                  self._results))
-        self._process.start()
+        self._worker = Worker(
+            functools.partial(_evaluation_server, make_env, copy.deepcopy(actor), settings),
+            "background evaluation", num_threads)
         self.pending: EvaluationRequest | None = None
 
     def submit(self, request: EvaluationRequest) -> None:
@@ -142,7 +131,7 @@ class BackgroundEvaluator:
         if self.pending is not None:
             raise RuntimeError(f"the evaluation at {self.pending.frames} frames is still "
                                "pending: collect() it before submitting another")
-        self._requests.put(request.state_dict())
+        self._worker.send(request.state_dict())
         self.pending = request
 
     def collect(self) -> tuple[EvaluationRequest, list[dict[str, Any]], float]:
@@ -155,21 +144,9 @@ class BackgroundEvaluator:
         """
         if self.pending is None:
             raise RuntimeError("no evaluation is pending")
-        while True:
-            try:
-                message = self._results.get(timeout=POLL_SECONDS)
-                break
-            except queue.Empty:
-                if not self._process.is_alive():
-                    raise RuntimeError(
-                        "the background evaluation process died (exit code "
-                        f"{self._process.exitcode}) during the evaluation at "
-                        f"{self.pending.frames} frames; eval.background=false evaluates in "
-                        "the learner's process") from None
-        if message[0] == "error":
-            raise RuntimeError(f"the background evaluation at {self.pending.frames} frames "
-                               f"failed in its process:\n{message[1]}")
-        _, frames, summaries, seconds = message
+        frames, summaries, seconds = self._worker.receive(
+            f"the evaluation at {self.pending.frames} frames",
+            "eval.background=false evaluates in the learner's process")
         request, self.pending = self.pending, None
         if frames != request.frames:
             raise RuntimeError(f"the background evaluation answered for {frames} frames, "
@@ -178,10 +155,5 @@ class BackgroundEvaluator:
 
     def close(self) -> None:
         """Stops the worker (a pending evaluation is dropped)."""
-        if self._process.is_alive():
-            self._requests.put(None)
-            self._process.join(timeout=30)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
+        self._worker.close()
         self.pending = None

@@ -6,6 +6,9 @@ backend         what runs where
 ``single``      TorchRL's :class:`~torchrl.collectors.Collector` in this process: the env (a
                 :class:`~torchrl.envs.ParallelEnv` of ``collector.num_workers`` pour worlds
                 when more than one), the embedding (once, for all workers) and the policy.
+``pipelined``   TorchRL's :class:`~torchrl.collectors.Collector` in one worker process
+                (:class:`PipelinedCollector`), one batch ahead: it collects the next batch
+                while this process learns from the last, so both cores work at once.
 ``multi_sync``  TorchRL's :class:`~torchrl.collectors.MultiSyncCollector`:
                 ``collector.num_collectors`` processes on this machine, each building its env
                 from a picklable factory (:func:`~atnet_rl.agents.make_worker_env`) with its
@@ -22,22 +25,31 @@ the exploration noise's annealing buffer) before they collect the next batch, th
 default weight-sync scheme for each (shared memory for ``multi_sync``, Ray's object store for
 ``ray``). The synchronous collectors wait for every worker's share of a batch, so each batch holds
 ``frames_per_batch / num_collectors`` frames of every collector, stacked in worker order.
+The ``pipelined`` collector is asked for batch ``b + 1`` as soon as batch ``b`` arrives, with the
+weights learned up to batch ``b - 1``: a lag of one batch, for the learning that runs meanwhile.
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 import socket
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 
+from atnet_rl.agents.worker import Worker
 from atnet_rl.config import ConfigError
 
-BACKENDS = ("single", "multi_sync", "ray")
+BACKENDS = ("single", "pipelined", "multi_sync", "ray")
 RAY_INSTALL = 'pip install -e ".[distributed]"'
 ADDRESS_TIMEOUT_S = 5.0
 
@@ -77,10 +89,10 @@ def check_backend(backend: str, cluster: RayCluster, num_collectors: int) -> Non
         raise ConfigError(f"collector.backend must be one of {list(BACKENDS)}, got {backend!r}")
     if num_collectors < 1:
         raise ConfigError(f"collector.num_collectors must be >= 1, got {num_collectors}")
-    if backend == "single" and num_collectors != 1:
+    if backend in ("single", "pipelined") and num_collectors != 1:
         raise ConfigError(
             f"collector.num_collectors={num_collectors} needs collector.backend=multi_sync or "
-            "ray; the single backend scales with collector.num_workers (ParallelEnv workers)"
+            f"ray; the {backend} backend scales with collector.num_workers (ParallelEnv workers)"
         )
     if backend != "ray":
         return
@@ -135,7 +147,10 @@ def make_collector(
     init_random_frames: int,
     backend: str = "single",
     cluster: RayCluster | None = None,
-) -> BaseCollector:
+    seed: int = 0,
+    first_batch: int = 0,
+    in_flight: dict[str, Any] | None = None,
+) -> BaseCollector | PipelinedCollector:
     """The recipe's collector for ``backend`` (see the module docstring).
 
     Args:
@@ -148,6 +163,7 @@ def make_collector(
         init_random_frames: frames of uniformly random actions first (0: none).
         backend: ``"single"``, ``"multi_sync"`` or ``"ray"``.
         cluster: where the ``ray`` backend's actors run (default: a local cluster).
+        seed, first_batch, in_flight: the ``pipelined`` backend's (:class:`PipelinedCollector`).
     """
     if backend == "single":
         return Collector(env, policy, frames_per_batch=frames_per_batch,
@@ -157,6 +173,10 @@ def make_collector(
                                   total_frames=total_frames,
                                   init_random_frames=init_random_frames or None,
                                   cat_results="stack")
+    if backend == "pipelined":
+        (make_env,) = env
+        return PipelinedCollector(make_env, policy, frames_per_batch, total_frames,
+                                  init_random_frames, seed, first_batch, in_flight)
     if backend != "ray":
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     from torchrl.collectors.distributed import RayCollector
@@ -171,3 +191,115 @@ def make_collector(
     # batch is not collected by a policy that has never been synchronised (RayCollector warns).
     collector.update_policy_weights_()
     return collector
+
+
+
+def batch_seed(seed: int, batch: int) -> int:
+    """The torch seed of collector batch ``batch`` in the ``pipelined`` backend's worker."""
+    return int(np.random.SeedSequence([seed, batch]).generate_state(1)[0])
+
+
+def _collection_server(make_env: Callable[[], EnvBase], policy: TensorDictModuleBase,
+                       frames_per_batch: int, total_frames: int, init_random_frames: int,
+                       seed: int) -> Callable[[tuple[int, dict[str, Any]]],
+                                              tuple[TensorDictBase, float]]:
+    """Builds, in the worker, the function that collects one batch ``(index, weights)`` and
+    says how many seconds it took."""
+    env = make_env()
+    collector = Collector(env, policy, frames_per_batch=frames_per_batch,
+                          total_frames=total_frames, init_random_frames=init_random_frames or None)
+    batches = iter(collector)
+
+    def collect(request: tuple[int, dict[str, Any]]) -> tuple[TensorDictBase, float]:
+        start = time.perf_counter()
+        index, weights = request
+        policy.load_state_dict(weights)
+        torch.manual_seed(batch_seed(seed, index))
+        return next(batches), time.perf_counter() - start
+
+    return collect
+
+
+class PipelinedCollector:
+    """TorchRL's :class:`~torchrl.collectors.Collector` in a worker process, one batch ahead of
+    the learner: batch ``b + 1`` is collected while the learner learns from batch ``b``.
+
+    The learner asks for each batch with :meth:`update_policy_weights_`, which hands the worker
+    a copy of the policy's weights as they are then (the recipe asks for batch ``b + 1`` as soon
+    as batch ``b`` arrives: with the weights learned up to batch ``b - 1``). Nothing is timed:
+    which weights collect which batch is fixed by the schedule, and the worker seeds torch for
+    batch ``b`` from ``(seed, b)`` (:func:`batch_seed`), so a run gives the same numbers every
+    time. :meth:`state_dict` is the next batch and the weights it is (or, after the last batch,
+    would be) collected with: passed back as ``in_flight``, it makes a resumed run, or one
+    continued with a larger budget, collect what the uninterrupted run collects.
+
+    Args:
+        make_env: a picklable factory of the env (:func:`~atnet_rl.agents.make_worker_env`).
+        policy: the learner's exploration policy; the worker gets a copy, loaded with the
+            weights of each request.
+        frames_per_batch: frames of one batch.
+        total_frames: frames to collect.
+        init_random_frames: frames of uniformly random actions first (0: none).
+        seed: the run's seed (:func:`batch_seed`).
+        first_batch: the index of the first batch (a resumed run's batches so far).
+        in_flight: a resumed run's :meth:`state_dict`: its first batch is asked for with the
+            weights stored there instead of the policy's.
+        num_threads: torch intra-op threads of the worker.
+
+    Raises:
+        ValueError: ``in_flight`` is for another batch than ``first_batch``.
+    """
+
+    def __init__(self, make_env: Callable[[], EnvBase], policy: TensorDictModuleBase,
+                 frames_per_batch: int, total_frames: int, init_random_frames: int, seed: int,
+                 first_batch: int = 0, in_flight: dict[str, Any] | None = None,
+                 num_threads: int = 1) -> None:
+        if in_flight is not None and in_flight["batch"] != first_batch:
+            raise ValueError(f"the stored next batch is {in_flight['batch']}, the run resumes "
+                             f"at batch {first_batch}")
+        self.policy = policy
+        self.end = first_batch - (-total_frames // frames_per_batch)  # Collector's ceil
+        self.next: dict[str, Any] | None = in_flight
+        self._asked = first_batch  # batches asked for so far, counted from 0
+        self._received = first_batch
+        self.batch_seconds = 0.0  # the worker's time on the last batch received
+        # A copy: spawning pickles a module's tensors into shared memory, and the worker's
+        # policy would then change whenever the learner's does, in the middle of a batch.
+        self._worker = Worker(
+            functools.partial(_collection_server, make_env, copy.deepcopy(policy),
+                              frames_per_batch, total_frames, init_random_frames, seed),
+            "pipelined collector", num_threads)
+        if in_flight is not None:
+            self._ask()
+
+    def _ask(self) -> None:
+        if self.next["batch"] < self.end:
+            self._worker.send((self.next["batch"], self.next["weights"]))
+            self._asked += 1
+
+    def update_policy_weights_(self) -> None:
+        """Asks for the next batch, collected with a copy of the policy's weights as they are
+        now (after the last batch: only keeps them, for :meth:`state_dict`)."""
+        self.next = {"batch": self._asked,
+                     "weights": {k: v.clone() for k, v in self.policy.state_dict().items()}}
+        self._ask()
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        if self._asked == self._received:
+            self.update_policy_weights_()
+        while self._received < self._asked:
+            batch, self.batch_seconds = self._worker.receive(
+                f"collector batch {self._received}",
+                "collector.backend=single collects in the learner's process")
+            self._received += 1
+            yield batch
+            if self._asked == self._received and self._received < self.end:
+                raise RuntimeError(f"batch {self._received} was not asked for: call "
+                                   "update_policy_weights_() once for every batch received")
+
+    def state_dict(self) -> dict[str, Any] | None:
+        """The next batch and its weights (``{"batch", "weights"}``; None before the first)."""
+        return self.next
+
+    def shutdown(self) -> None:
+        self._worker.close()

@@ -33,9 +33,12 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
     time to build the collectors (processes, a Ray cluster, the workers' envs); ``eval_s`` is
     the time the learner spent on the evaluations during training (with ``eval.background``
     waiting for them) and the final one, ``eval_worker_s`` the background process's time on
-    them."""
+    them. With ``collector.backend=pipelined`` collection is the learner's wait for batches and
+    ``collect_worker_s`` the collector process's time on them, of which the env frames per
+    second are counted."""
     s = timer.seconds
     collect, learning = s.get("collect", 0.0), s.get("learning", 0.0)
+    worker = s.get("collect_worker", 0.0)
     return {
         "frames": frames,
         "collect_s": collect,
@@ -44,7 +47,8 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
         "eval_worker_s": s.get("eval_worker", 0.0),
         "refresh_s": s.get("refresh", 0.0),
         "collector_start_s": s.get("collector_start", 0.0),
-        "env_frames_per_second": frames / collect if collect else 0.0,
+        "collect_worker_s": worker,
+        "env_frames_per_second": frames / (worker or collect) if collect else 0.0,
         "frames_per_second_with_learning": frames / (collect + learning) if collect else 0.0,
     }
 
@@ -139,7 +143,10 @@ def print_report(result: dict[str, Any]) -> None:
         print(f"  throughput: {t['env_frames_per_second']:.1f} env frames/s "
               f"({t['frames_per_second_with_learning']:.1f} with learning); collector start "
               f"{format_seconds(t['collector_start_s'])}, collection "
-              f"{format_seconds(t['collect_s'])}, learning {format_seconds(t['learning_s'])}, "
+              f"{format_seconds(t['collect_s'])}"
+              + (f" (+ {format_seconds(t['collect_worker_s'])} in the collector process)"
+                 if t.get("collect_worker_s") else "")
+              + f", learning {format_seconds(t['learning_s'])}, "
               f"evaluation {format_seconds(t['eval_s'])}"
               + (f" (+ {format_seconds(t['eval_worker_s'])} in the background)"
                  if t["eval_worker_s"] else "")

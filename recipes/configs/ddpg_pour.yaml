@@ -150,7 +150,9 @@ population:                 # beyond the paper: several agents in one run (atnet
                             # 2 with 40000 frames (the default) 10, 9, 9, 10, 10, 10; 1 with 20000 (preset=single)
                             # 10, 8, 0, 2, 10, 0; 2 with 20000 3, 1, 10, 10, 7, 1
 collector:
-  backend: single           # single: TorchRL's Collector in this process; multi_sync: its MultiSyncCollector,
+  backend: single           # single: TorchRL's Collector in this process; pipelined: the same in a second process,
+                            # one batch ahead (it collects the next batch while this process learns, with the
+                            # weights learned up to the last one); multi_sync: its MultiSyncCollector,
                             # num_collectors processes each with its own env and embedding network; ray: its
                             # RayCollector, the same on a Ray cluster (pip install -e ".[distributed]")
   total_frames: 40000       # env frames to collect (500 episodes of 80 steps, 250 per agent)
