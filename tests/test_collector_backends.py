@@ -8,6 +8,7 @@ per batch), so ``check_outputs`` of the recipe's own tests holds for every backe
 """
 
 import copy
+import functools
 import pickle
 import socket
 import sys
@@ -16,11 +17,14 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 from test_ddpg_recipe import CONFIG, ROOT, STEPS, check_outputs, eval_numbers, run_recipe, tiny
+from torchrl.envs import GymEnv
 from torchrl.envs.utils import step_mdp
 
 from atnet_rl.agents import (
     NOT_FOR_BUFFER,
+    PipelinedCollector,
     RayCluster,
     load_training_state,
     make_collector,
@@ -271,6 +275,24 @@ def test_pipelined_run_continued_gives_the_uninterrupted_numbers(shared, tmp_pat
     assert "in the collector process" in out.stdout
     run_recipe(*tiny(shared, tmp_path / "whole", *run))
     assert eval_numbers(tmp_path / "parts" / "p") == eval_numbers(tmp_path / "whole" / "p")
+
+
+def pendulum_actor():
+    return TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
+
+
+def test_pipelined_refuses_a_batch_not_asked_for_and_a_stored_batch_of_another_run():
+    with pytest.raises(ValueError, match="stored next batch is 3, the run resumes at batch 2"):
+        PipelinedCollector(functools.partial(GymEnv, "Pendulum-v1"), pendulum_actor(), 10, 40,
+                           0, seed=0, first_batch=2, in_flight={"batch": 3, "weights": {}})
+    collector = PipelinedCollector(functools.partial(GymEnv, "Pendulum-v1"), pendulum_actor(),
+                                   10, 40, 0, seed=0)
+    try:
+        with pytest.raises(RuntimeError, match="batch 1 was not asked for"):
+            for _ in collector:  # never asks for the next batch
+                pass
+    finally:
+        collector.shutdown()
 
 
 def test_null_address_starts_a_local_cluster_rather_than_joining_one():
