@@ -611,6 +611,7 @@ def test_selection_cameras_are_checked_before_anything_runs(tmp_path, cameras, e
     (["refresh.every_frames=100", "reward.cameras=[third_person_3]"], "reward.cameras=\\[\\]"),
     (["refresh.every_frames=100", "collector.backend=multi_sync", "collector.num_collectors=2"],
      "collector.backend=single"),
+    (["refresh.every_frames=100", "collector.backend=pipelined"], "collector.backend=single"),
     (["refresh.every_frames=100", "refresh.camera=third_person_0"], "is the policy camera"),
     (["refresh.every_frames=100", "refresh.iterations=0"], "refresh.iterations must be >= 1"),
     (["refresh.every_frames=100", "refresh.lr=0"], "refresh.lr must be positive"),

@@ -22,7 +22,7 @@ WITH_EXAMPLES = {
     "atnet_rl.train_state", "atnet_rl.config", "atnet_rl.transforms.time_feature",
     "atnet_rl.agents.reward_sources", "atnet_rl.agents.actor_critic",
     "atnet_rl.agents.expert_video", "atnet_rl.agents.policy_evaluation",
-    "atnet_rl.agents.population",
+    "atnet_rl.agents.population", "atnet_rl.agents.worker",
 }
 
 

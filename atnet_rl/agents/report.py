@@ -145,7 +145,7 @@ def print_report(result: dict[str, Any]) -> None:
               f"{format_seconds(t['collector_start_s'])}, collection "
               f"{format_seconds(t['collect_s'])}"
               + (f" (+ {format_seconds(t['collect_worker_s'])} in the collector process)"
-                 if t.get("collect_worker_s") else "")
+                 if t["collect_worker_s"] else "")
               + f", learning {format_seconds(t['learning_s'])}, "
               f"evaluation {format_seconds(t['eval_s'])}"
               + (f" (+ {format_seconds(t['eval_worker_s'])} in the background)"
