@@ -1,5 +1,6 @@
 """Figures of the paper, as PNG files: attention overlays (Fig. 4), reward curves (Fig. 5),
-nearest-neighbour alignment strips and validation curves.
+nearest-neighbour alignment strips, validation curves, evaluation curves and several seeds'
+evaluation curves side by side.
 
 Every function draws on its own :class:`matplotlib.figure.Figure` with the Agg canvas (no pyplot,
 no display, no global state), writes the PNG atomically (temp file + rename) and returns its path.
@@ -353,3 +354,64 @@ def alignment_by_phase_figure(
     ax.set_xlim(0, 100)
     return _finish_line_plot(fig, ax, "phase of the task (% of the sequence)",
                              "alignment error in that phase (% of the sequence)", title, path)
+
+
+def seed_curves_figure(
+    curves: Mapping[str, Sequence[Mapping[str, float]]],
+    finals: Mapping[str, tuple[float, float, float]],
+    path: str | os.PathLike,
+    target: float = 0.8,
+    threshold: float | None = 0.7,
+    title: str | None = None,
+) -> Path:
+    """Several runs' evaluations against training frames, one colour per run: success rate
+    (top) and mean beads in the target per episode (bottom), each run's final held-out result
+    as a star (``recipes/bench_seeds.py``).
+
+    Args:
+        curves: run name -> evaluation rows with ``frames``, ``success_rate`` and
+            ``mean_beads_in_target``.
+        finals: run name -> (frames, success rate, mean beads) of its final evaluation.
+        path: the PNG to write.
+        target: the success rate a run must reach (a dotted line on top).
+        threshold: the bead fraction an episode needs to count as a success (a dotted line at
+            the bottom; ``None``: none).
+        title: figure title.
+
+    Examples:
+        >>> import tempfile, os
+        >>> rows = [{"frames": 2000, "success_rate": 0.1, "mean_beads_in_target": 0.2}]
+        >>> path = os.path.join(tempfile.mkdtemp(), "seeds.png")
+        >>> seed_curves_figure({"seed 0": rows}, {"seed 0": (2000, 0.9, 0.8)}, path).name
+        'seeds.png'
+    """
+    if not curves and not finals:
+        raise ValueError("curves and finals are empty: pass at least one run")
+    fig = Figure(figsize=(7.2, 6.0))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for i, name in enumerate(dict.fromkeys([*curves, *finals])):
+        rows, colour = curves.get(name, ()), f"C{i}"
+        frames = [r["frames"] for r in rows]
+        top.plot(frames, [r["success_rate"] for r in rows], color=colour, marker=".", label=name)
+        bottom.plot(frames, [r["mean_beads_in_target"] for r in rows], color=colour, marker=".")
+        if name in finals:
+            at, success, beads = finals[name]
+            top.plot([at], [success], color=colour, marker="*", markersize=14,
+                     markeredgecolor="black", linestyle="none")
+            bottom.plot([at], [beads], color=colour, marker="*", markersize=14,
+                        markeredgecolor="black", linestyle="none")
+    top.axhline(target, color="grey", linestyle=":", linewidth=1.0, label=f"target {target:g}")
+    if threshold is not None:
+        bottom.axhline(threshold, color="grey", linestyle=":", linewidth=1.0,
+                       label=f"success: >= {threshold:g} of the beads")
+        bottom.legend(fontsize=8)
+    for ax in (top, bottom):
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    top.set_ylabel("success rate")
+    bottom.set_ylabel("mean beads in target")
+    top.legend(fontsize=8, ncol=2)
+    if title:
+        top.set_title(title, fontsize=10)
+    bottom.set_xlabel("training frames")
+    return _save(fig, path)

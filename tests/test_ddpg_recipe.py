@@ -187,6 +187,28 @@ def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp
     assert eval_numbers(tmp_path / "c") == eval_numbers(tmp_path / "a")
 
 
+def test_bench_seeds_runs_each_seed_once_and_reports_it(shared, tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import bench_seeds
+
+    argv = ["--seeds", "0", "1", "--name", "t", "--jobs", "2", "--out", str(tmp_path / "out"),
+            "--", *tiny(shared, tmp_path / "runs", "reward.source=joints")]
+    first = bench_seeds.main(argv)
+    runs = {r.seed: r for r in first["runs"]}
+    assert sorted(runs) == [0, 1] and all(r.frames == 4 * STEPS for r in runs.values())
+    for seed, run in runs.items():
+        summary = json.loads((tmp_path / "runs" / f"t_s{seed}" / "eval.json").read_text())
+        assert run.successes == round(summary["success_rate"] * summary["episodes"])
+        assert [e["frames"] for e in run.evaluations] == [2 * STEPS, 4 * STEPS]
+    logs = {p: p.stat().st_mtime_ns for p in (tmp_path / "out").glob("*.log")}
+    assert len(logs) == 2
+    capsys.readouterr()
+    again = bench_seeds.main(argv)  # finished with this config: reused, not run again
+    assert "2 of 2 runs reused; running 0" in capsys.readouterr().out
+    assert again["table"] == first["table"]
+    assert logs == {p: p.stat().st_mtime_ns for p in (tmp_path / "out").glob("*.log")}
+
+
 def alive() -> set[int]:
     """The process ids running now (Linux)."""
     return {int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()}
