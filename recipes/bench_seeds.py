@@ -42,13 +42,11 @@ from typing import Any
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
+from atnet_rl import viz
+from atnet_rl.config import load_config, to_dict
+from atnet_rl.files import atomic_open, write_json
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from atnet_rl import viz  # noqa: E402
-from atnet_rl.config import load_config, to_dict  # noqa: E402
-from atnet_rl.files import atomic_open, write_json  # noqa: E402
-
 RECIPE = ROOT / "recipes" / "ddpg_pour.py"
 CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
 LOG_TAIL = 3000  # characters of a failed run's log in the error
