@@ -110,13 +110,15 @@ class Learner:
             critic_params = self.loss.qvalue_network_params
         self.loss.make_value_estimator(gamma=self.gamma)
         self.target_update = SoftUpdate(self.loss, eps=self.target_update_eps)
+        # foreach: one kernel per step for all tensors; on the CPU torch defaults to a loop per
+        # tensor, which gives the same bits (measured) and costs more of an update's time
         self.optim_actor = torch.optim.Adam(
             self.loss.actor_network_params.flatten_keys().values(), lr=self.lr_actor,
-            weight_decay=self.weight_decay,
+            weight_decay=self.weight_decay, foreach=True,
         )
         self.optim_critic = torch.optim.Adam(
             critic_params.flatten_keys().values(), lr=self.lr_critic,
-            weight_decay=self.weight_decay,
+            weight_decay=self.weight_decay, foreach=True,
         )
 
     def _losses(self, batch: TensorDictBase, actor_step: bool) -> tuple[torch.Tensor, ...]:
