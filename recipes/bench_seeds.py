@@ -6,8 +6,9 @@ overrides (run names ``<name>_s<seed>``; a finished run whose config is the one 
 reused, an unfinished one resumes, exactly, from its checkpoint), then reads each run's
 ``eval.json``, ``config.yaml`` and ``throughput.json`` and reports, per seed:
 
-- each evaluation during training: the success rate of the best-scoring member (the one the
-  kept-actor rule sees) and the mean beads in the target per episode, against frames;
+- each evaluation during training: every population member's successes (the table), and the
+  success rate and mean beads in the target per episode of the best-scoring member, the one
+  the kept-actor rule sees (the figure);
 - ``first at``: the first evaluation at which any population member reached ``--target``;
 - the final evaluation on held-out start poses of the kept actor: successes, mean beads (and
   the range over episodes), which actor was kept and its return;
@@ -61,7 +62,9 @@ class SeedRun:
     frames: int
     population: int
     eval_episodes: int
-    evaluations: list[dict[str, float]]  # frames, success_rate, mean_beads_in_target, best_member
+    # frames, success_rate and mean_beads_in_target (the best-scoring member's), best_member,
+    # member_success_rates (every member's)
+    evaluations: list[dict[str, Any]]
     first_at: int | None  # frames of the first evaluation where any member reached the target
     successes: int
     episodes: int
@@ -73,11 +76,11 @@ class SeedRun:
     met: bool
 
 
-def any_member_success(row: dict[str, Any], population: int) -> float:
-    """The best success rate of any population member in an evaluation row of ``eval.json``."""
+def member_successes(row: dict[str, Any], population: int) -> list[float]:
+    """Each population member's success rate in an evaluation row of ``eval.json``."""
     if population == 1:
-        return float(row["success_rate"])
-    return max(float(row[f"member{k}_success_rate"]) for k in range(population))
+        return [float(row["success_rate"])]
+    return [float(row[f"member{k}_success_rate"]) for k in range(population)]
 
 
 def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
@@ -93,9 +96,11 @@ def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
     population = int(summary.get("population", 1))
     evaluations = [{"frames": int(row["frames"]), "success_rate": float(row["success_rate"]),
                     "mean_beads_in_target": float(row["mean_beads_in_target"]),
-                    "best_member": int(row.get("member", 0))} for row in summary["evaluations"]]
+                    "best_member": int(row.get("member", 0)),
+                    "member_success_rates": member_successes(row, population)}
+                   for row in summary["evaluations"]]
     first_at = next((int(row["frames"]) for row in summary["evaluations"]
-                     if any_member_success(row, population) >= target), None)
+                     if max(member_successes(row, population)) >= target), None)
     beads = [float(b) for b in summary["beads_in_target"]]
     seconds = 0.0
     if (run_dir / "throughput.json").is_file():
@@ -117,20 +122,22 @@ def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
 def markdown_table(runs: Sequence[SeedRun], target: float) -> str:
     """One row per run and a last line that says on how many seeds the target was met."""
     lines = [
-        f"| run | seed | frames | successes per evaluation (best-scoring member) | first at "
-        f"(any member >= {target:g}) | final: successes (mean beads, range) | kept actor "
-        "(its return) | DDPG time |",
+        f"| run | seed | frames | successes per evaluation (member 0 / member 1 / ...) | first "
+        f"at (any member >= {target:g}) | final: successes (mean beads, range; return) | kept "
+        "actor | DDPG time |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
-        per_eval = " ".join(f"{round(e['success_rate'] * r.eval_episodes):d}"
+        per_eval = " ".join("/".join(f"{round(rate * r.eval_episodes):d}"
+                                     for rate in e["member_success_rates"])
                             for e in r.evaluations) or "-"
         first = f"{r.first_at}" if r.first_at is not None else "never"
         final = (f"{'**' if r.met else ''}{r.successes}/{r.episodes}{'**' if r.met else ''} "
-                 f"({r.mean_beads:.2f}, {r.beads_range[0]:.2f}-{r.beads_range[1]:.2f})")
+                 f"({r.mean_beads:.2f}, {r.beads_range[0]:.2f}-{r.beads_range[1]:.2f}; "
+                 f"{r.mean_return:.1f})")
         minutes, seconds = divmod(round(r.ddpg_seconds), 60)
         lines.append(f"| {Path(r.run).name} | {r.seed} | {r.frames} | {per_eval} | {first} | "
-                     f"{final} | {r.actor} ({r.mean_return:.1f}) | {minutes} min {seconds:02d} s |")
+                     f"{final} | {r.actor} | {minutes} min {seconds:02d} s |")
     met = [r.seed for r in runs if r.met]
     lines.append("")
     lines.append(f"Target (final success rate >= {target:g}): met on {len(met)} of {len(runs)} "

@@ -64,6 +64,9 @@ def test_first_at_counts_any_member_and_the_curve_the_best_scoring_one(tmp_path)
     assert got.first_at == 2000
     assert [e["success_rate"] for e in got.evaluations] == [0.0, 1.0]
     assert [e["best_member"] for e in got.evaluations] == [0, 1]
+    assert [e["member_success_rates"] for e in got.evaluations] == [[0.0, 0.75], [0.25, 1.0]]
+    table = bench_seeds.markdown_table([got], target=0.75)
+    assert "| p_s0 | 0 | 4000 | 0/3 1/4 | 2000 | **4/4**" in table
     never = write_run(tmp_path / "p_s1", 1, [0.0] * 4, [two_members(2000, 0, (0.5, 0.5))],
                       population=2)
     assert bench_seeds.summarize_run(never, target=0.75).first_at is None
@@ -74,9 +77,9 @@ def test_the_table_and_outputs_say_on_how_many_seeds_the_target_was_met(tmp_path
             write_run(tmp_path / "r_s1", 1, [0.0, 0.1, 0.9, 0.8], [row(2000, 0.0, 0.1)])]
     result = bench_seeds.main(["--runs", *map(str, runs), "--out", str(tmp_path / "out")])
     lines = result["table"].splitlines()
-    assert lines[2] == ("| r_s0 | 0 | 4000 | 2 | never | **4/4** (0.93, 0.80-1.00) | last (-40.0) "
+    assert lines[2] == ("| r_s0 | 0 | 4000 | 2 | never | **4/4** (0.93, 0.80-1.00; -40.0) | last "
                         "| 2 min 40 s |")
-    assert lines[3].startswith("| r_s1 | 1 | 4000 | 0 | never | 2/4 (0.45, 0.00-0.90) |")
+    assert lines[3].startswith("| r_s1 | 1 | 4000 | 0 | never | 2/4 (0.45, 0.00-0.90; -40.0) |")
     assert lines[-1] == "Target (final success rate >= 0.8): met on 1 of 2 seeds (0)."
     out = tmp_path / "out"
     assert (out / "seeds.md").read_text() == result["table"]
