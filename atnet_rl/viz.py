@@ -389,13 +389,17 @@ def seed_curves_figure(
         raise ValueError("curves and finals are empty: pass at least one run")
     fig = Figure(figsize=(7.2, 6.0))
     top, bottom = fig.subplots(2, 1, sharex=True)
-    for i, name in enumerate(dict.fromkeys([*curves, *finals])):
+    names = list(dict.fromkeys([*curves, *finals]))
+    # runs of one budget end at the same frame: the stars stand side by side, not on each other
+    stagger = 0.012 * max([at for at, _, _ in finals.values()], default=0.0)
+    for i, name in enumerate(names):
         rows, colour = curves.get(name, ()), f"C{i}"
         frames = [r["frames"] for r in rows]
         top.plot(frames, [r["success_rate"] for r in rows], color=colour, marker=".", label=name)
         bottom.plot(frames, [r["mean_beads_in_target"] for r in rows], color=colour, marker=".")
         if name in finals:
             at, success, beads = finals[name]
+            at += (i - (len(names) - 1) / 2) * stagger
             top.plot([at], [success], color=colour, marker="*", markersize=14,
                      markeredgecolor="black", linestyle="none")
             bottom.plot([at], [beads], color=colour, marker="*", markersize=14,
