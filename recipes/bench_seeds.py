@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -99,8 +98,8 @@ def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
                     "best_member": int(row.get("member", 0)),
                     "member_success_rates": member_successes(row, population)}
                    for row in summary["evaluations"]]
-    first_at = next((int(row["frames"]) for row in summary["evaluations"]
-                     if max(member_successes(row, population)) >= target), None)
+    first_at = next((e["frames"] for e in evaluations
+                     if max(e["member_success_rates"]) >= target), None)
     beads = [float(b) for b in summary["beads_in_target"]]
     seconds = 0.0
     if (run_dir / "throughput.json").is_file():
@@ -167,7 +166,7 @@ def run_seed(overrides: Sequence[str], log: Path) -> None:
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "w") as file:
         code = subprocess.call([sys.executable, str(RECIPE), *overrides], stdout=file,
-                               stderr=subprocess.STDOUT, cwd=ROOT, env=os.environ.copy())
+                               stderr=subprocess.STDOUT, cwd=ROOT)
     if code != 0:
         raise RuntimeError(f"recipes/ddpg_pour.py {' '.join(overrides)} failed (exit {code}); "
                            f"the end of {log}:\n{log.read_text()[-LOG_TAIL:]}")
@@ -207,9 +206,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
               f"({args.jobs} at a time), logs in {out}/")
         with ThreadPoolExecutor(args.jobs) as pool, tqdm(total=len(todo), desc="runs") as bar:
             futures = [pool.submit(run_seed, o, out / f"{d.name}.log") for o, d in todo]
-            for future in futures:
-                future.result()
-                bar.update()
+            try:
+                for future in futures:
+                    future.result()
+                    bar.update()
+            except BaseException:  # a failed run: the seeds not started yet are not started
+                pool.shutdown(cancel_futures=True)
+                raise
     runs = [summarize_run(d, args.target) for d in run_dirs]
     table = markdown_table(runs, args.target)
     print(table)

@@ -191,15 +191,21 @@ def test_bench_seeds_runs_each_seed_once_and_reports_it(shared, tmp_path, capsys
     sys.path.insert(0, str(ROOT / "recipes"))
     import bench_seeds
 
+    overrides = tiny(shared, tmp_path / "runs", "reward.source=joints")
     argv = ["--seeds", "0", "1", "--name", "t", "--jobs", "2", "--out", str(tmp_path / "out"),
-            "--", *tiny(shared, tmp_path / "runs", "reward.source=joints")]
+            "--", *overrides]
     first = bench_seeds.main(argv)
     runs = {r.seed: r for r in first["runs"]}
     assert sorted(runs) == [0, 1] and all(r.frames == 4 * STEPS for r in runs.values())
     for seed, run in runs.items():
         summary = json.loads((tmp_path / "runs" / f"t_s{seed}" / "eval.json").read_text())
-        assert run.successes == round(summary["success_rate"] * summary["episodes"])
+        assert run.successes == sum(b >= 0.7 for b in summary["beads_in_target"])
         assert [e["frames"] for e in run.evaluations] == [2 * STEPS, 4 * STEPS]
+    # another config under the same name is not the finished run: it would run (resume) again
+    done, run_dir = bench_seeds.is_done(bench_seeds.recipe_overrides(0, "t", overrides))
+    assert done and run_dir == tmp_path / "runs" / "t_s0"
+    other = bench_seeds.recipe_overrides(0, "t", [*overrides, "eval.final_episodes=2"])
+    assert bench_seeds.is_done(other) == (False, run_dir)
     logs = {p: p.stat().st_mtime_ns for p in (tmp_path / "out").glob("*.log")}
     assert len(logs) == 2
     capsys.readouterr()
