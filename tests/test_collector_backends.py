@@ -42,6 +42,7 @@ from atnet_rl.agents.stages import check_inputs, dataset_seeds, ensure_embedding
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.files import torch_save
 from atnet_rl.nets import ATNet
+from atnet_rl.transforms import ATNetEmbedding
 
 BATCH = 2 * STEPS
 TWO_COLLECTORS = ("collector.num_collectors=2", f"collector.frames_per_batch={BATCH}",
@@ -172,6 +173,35 @@ def test_a_collector_process_pays_the_reward_ensembles_worst_case(shared, tmp_pa
     assert torch.equal(worker, single)
     alone = rewards_of(plain, actions)
     assert (worker <= alone).all() and (worker < alone).any()
+
+
+def embeddings_of(env) -> list[ATNetEmbedding]:
+    return [t for t in env.transform if isinstance(t, ATNetEmbedding)]
+
+
+def test_every_embedding_network_runs_on_the_configured_device(shared, tmp_path):
+    """``env.embedding_device`` pins the state's and the ensemble's networks, in this process's
+    envs and in the envs the factories build in other processes, whose ensemble networks are
+    CPU copies (pickled, not shared)."""
+    torch_save(ATNet(backbone="small", image_size=32).checkpoint(), tmp_path / "member.pt")
+    cfg = load_config(CONFIG, tiny(shared, shared / "runs", "env.embedding_device=auto"),
+                      schema=DDPGConfig)
+    check_inputs(cfg, ["atnet"])
+    expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
+    checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
+    envs = make_envs(cfg, checkpoint, expert, ensemble=[tmp_path / "member.pt"])
+    expected = torch.device("cuda:0" if torch.cuda.is_available() else "cpu")
+    elsewhere = envs.eval_factory()
+    for env in (envs.train, envs.eval, elsewhere):
+        transforms = embeddings_of(env)
+        assert len(transforms) == 2 and all(t.device == expected for t in transforms)
+        assert all(p.device == expected for t in transforms for p in t.model.parameters())
+    assert envs.eval_factory.keywords["device"] == str(expected)
+    (here, _), = envs.eval_factory.keywords["reward_ensemble"]
+    assert here is not embeddings_of(envs.eval)[0].model
+    assert all(p.device.type == "cpu" for p in here.parameters())
+    for env in (envs.train, envs.eval, elsewhere):
+        env.close()
 
 
 @pytest.mark.parametrize(("override", "horizon"), [("true", None), ("false", STEPS)])

@@ -729,6 +729,33 @@ def test_the_expert_is_recorded_from_every_reward_and_selection_camera(tmp_path)
     assert np.array_equal(alone.frames, view) and np.array_equal(alone.joint_pos, expert.joint_pos)
 
 
+@pytest.mark.parametrize(("setting", "message"), [
+    ("gpu", "env.embedding_device must be cpu, cuda, cuda:N or auto .cuda when available., "
+            "got 'gpu'"),
+    ("meta", "env.embedding_device must be cpu, cuda, cuda:N or auto"),
+    ("cuda:99", r"env.embedding_device=cuda:99 but torch sees \d+ CUDA devices here"),
+])
+def test_the_embedding_device_must_be_one_this_machine_has(tmp_path, setting, message):
+    with pytest.raises(ConfigError, match=message):
+        checked(tmp_path, f"env.embedding_device={setting}")
+
+
+def test_a_refresh_and_ray_need_the_embeddings_on_the_cpu(tmp_path):
+    with pytest.raises(ConfigError, match="trains the reward's network on the CPU: it needs "
+                                          "env.embedding_device=cpu, got 'cuda'"):
+        checked(tmp_path, "env.embedding_device=cuda", "refresh.every_frames=100")
+    with pytest.raises(ConfigError, match="Ray actors that ask for no GPU"):
+        checked(tmp_path, "env.embedding_device=cuda", "collector.backend=ray")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a machine without CUDA")
+def test_without_cuda_auto_is_the_cpu_and_cuda_an_error(tmp_path):
+    checked(tmp_path, "env.embedding_device=auto")
+    with pytest.raises(ConfigError, match="env.embedding_device=cuda but torch sees 0 CUDA "
+                                          "devices here .torch.cuda.is_available.. is False."):
+        checked(tmp_path, "env.embedding_device=cuda")
+
+
 def test_embedding_train_must_be_a_boolean(tmp_path):
     with pytest.raises(ConfigError, match="embedding.train must be true or false"):
         check_inputs(load_config(CONFIG, ["embedding.train=sometimes"]), ["atnet"])

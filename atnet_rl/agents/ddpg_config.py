@@ -43,6 +43,7 @@ class EnvConfig:
     max_episode_steps: int = MISSING
     layout: str = MISSING
     terminate_on_failure: bool = MISSING
+    embedding_device: str = MISSING
 
 
 @dataclass

@@ -41,6 +41,7 @@ from atnet_rl.agents.reward_sources import (
 )
 from atnet_rl.agents.selection import ViewReturn
 from atnet_rl.data import open_split
+from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.replay import make_replay_buffer
 from atnet_rl.train import load_embedding_config
@@ -80,13 +81,18 @@ def make_envs(
     refresh trains) and the train env keeps its pixels and renders ``refresh.camera`` too.
     With ``ensemble`` (the members ``stages.ensemble_sources`` names), both envs pay the worst
     case of the net's reward and each member's (:func:`make_reward_ensemble`).
+
+    Every embedding network runs on ``env.embedding_device`` (the expert video's embedding
+    included), in this process and in the collector and evaluation processes; the agent's
+    state and reward come back to the CPU, where the learner is.
     """
+    device = resolve_device(cfg.env.embedding_device)
     net = load_embedding_net(embedding_checkpoint).eval()
     refresh = cfg.refresh.every_frames is not None
     reward_net = copy.deepcopy(net).eval() if refresh else None
     cameras = tuple(cfg.reward.cameras)
-    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(reward_net or net),
-                              cameras)
+    target = alignment_target(cfg.reward.source, expert,
+                              ATNetEmbedding(reward_net or net, device=device), cameras)
     if refresh:
         target = dataclasses.replace(target, key=REWARD_EMBEDDING_KEY)
     common = dict(
@@ -97,12 +103,18 @@ def make_envs(
         terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize, reward_cameras=cameras,
-        reward_ensemble=make_reward_ensemble(ensemble, expert),
+        reward_ensemble=make_reward_ensemble(ensemble, expert, device),
     )
+    # The other processes' factories get the ensemble's nets on the CPU (they are pickled,
+    # and each process moves its own copy to the device).
+    elsewhere = dict(common, device=str(device), reward_ensemble=tuple(
+        (copy.deepcopy(member).cpu(), member_target)
+        for member, member_target in common["reward_ensemble"]))
     workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
     if cfg.collector.backend == "single":
         train_env = make_pour_env(
-            ATNetEmbedding(net, keep_pixels=refresh), target, seed=cfg.seed, num_workers=workers,
+            ATNetEmbedding(net, keep_pixels=refresh, device=device), target, seed=cfg.seed,
+            num_workers=workers,
             first_episode=first_episode // workers, reward_net=reward_net,
             extra_cameras=(cfg.refresh.camera,) if refresh else (), **common)
     else:
@@ -111,29 +123,30 @@ def make_envs(
                 make_worker_env, net.checkpoint(), target,
                 seed=cfg.seed + i * workers * WORKER_SEED_STRIDE,
                 first_episode=first_episode // (workers * collectors),
-                num_threads=cfg.num_threads, num_workers=workers, **common)
+                num_threads=cfg.num_threads, num_workers=workers, **elsewhere)
             for i in range(collectors)
         ]
-    eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True), target,
+    eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True, device=device), target,
                              reward_net=reward_net, extra_cameras=tuple(cfg.eval.select_cameras),
                              **common)
     eval_factory = None if refresh else functools.partial(
         make_worker_env, net.checkpoint(), target, seed=None, num_threads=cfg.num_threads,
-        **common)
+        **elsewhere)
     return Envs(net, train_env, eval_env, reward_net, eval_factory)
 
 
 def make_reward_ensemble(
-    paths: Sequence[Path], expert: ExpertVideo
+    paths: Sequence[Path], expert: ExpertVideo, device: torch.device | str | None = None,
 ) -> tuple[tuple[EmbeddingNet, AlignmentTarget], ...]:
-    """Each reward-ensemble checkpoint's net and its embedding of the expert video, on
-    entry ``ENSEMBLE_KEY_PREFIX + k`` (checked by ``stages.check_reward_ensemble``)."""
+    """Each reward-ensemble checkpoint's net and its embedding of the expert video (made on
+    ``device``), on entry ``ENSEMBLE_KEY_PREFIX + k`` (checked by
+    ``stages.check_reward_ensemble``)."""
     members = []
     for k, path in enumerate(paths):
         # building a net draws its initial weights: the run draws what a plain run draws
         with torch.random.fork_rng():
             net = load_embedding_net(Path(path)).eval()
-        target = alignment_target("embedding", expert, ATNetEmbedding(net))
+        target = alignment_target("embedding", expert, ATNetEmbedding(net, device=device))
         members.append((net, dataclasses.replace(target, key=f"{ENSEMBLE_KEY_PREFIX}{k}")))
     return tuple(members)
 
@@ -142,7 +155,8 @@ def make_selection(cfg: DictConfig, envs: Envs, expert: ExpertVideo) -> dict[str
     """The evaluation's return from each of ``eval.select_cameras`` (the eval env renders them),
     with the state's network and the env's reward rule; empty when there are none."""
     r = cfg.reward
-    return {camera: ViewReturn(ATNetEmbedding(envs.net), expert.views[camera],
+    device = resolve_device(cfg.env.embedding_device)
+    return {camera: ViewReturn(ATNetEmbedding(envs.net, device=device), expert.views[camera],
                                view_keys(camera)[0], scale=r.scale, window=r.window,
                                normalize=r.normalize)
             for camera in cfg.eval.select_cameras}

@@ -243,7 +243,9 @@ def make_pour_env(
 
     Args:
         embedding (ATNetEmbedding): the embedding transform; one instance per env (a transform
-            belongs to one env), several may share one network.
+            belongs to one env), several may share one network. The env's other networks
+            (``reward_cameras``' views, ``reward_net``, ``reward_ensemble``) run on its
+            :attr:`~atnet_rl.transforms.ATNetEmbedding.device` too.
         target (AlignmentTarget): what the reward compares (the entry and the expert's
             trajectory of it, :func:`atnet_rl.agents.alignment_target`).
         image_size, policy_camera, num_beads, max_episode_steps, layout_seed,
@@ -318,14 +320,16 @@ def make_pour_env(
     embedding_keys = [view_keys(c)[1] for c in reward_cameras]
     views = [
         ATNetEmbedding(embedding.model, in_keys=pixel_keys, out_keys=embedding_keys,
-                       keep_pixels=embedding.keep_pixels),
+                       keep_pixels=embedding.keep_pixels, device=embedding.device),
         CatTensors([EMBEDDING_KEY, *embedding_keys], out_key=REWARD_EMBEDDING_KEY,
                    del_keys=False),
         ExcludeTransform(*embedding_keys),
     ] if reward_cameras else []
-    refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True)
-                 ] if reward_net is not None else []
-    members = [ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True)
+    # the other networks run where the state's does
+    refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True,
+                                device=embedding.device)] if reward_net is not None else []
+    members = [ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True,
+                              device=embedding.device)
                for net, member in reward_ensemble]
     rule = dict(scale=reward_scale, window=reward_window, normalize=reward_normalize)
     reward = ExpertAlignmentReward(target.trajectory, in_key=target.key, weights=target.weights,
@@ -359,6 +363,7 @@ def make_worker_env(
     seed: int | None,
     first_episode: int = 0,
     num_threads: int = 0,
+    device: str | None = None,
     **env_kwargs: Any,
 ) -> TransformedEnv:
     """The env of one collector process (``collector.backend=multi_sync`` or ``ray``), built in
@@ -379,6 +384,8 @@ def make_worker_env(
         seed: this worker's episode-0 seed (:class:`SeededEpisodes`); ``None``: unseeded.
         first_episode: this worker's first episode index (resume).
         num_threads: torch intra-op threads of this process; 0: torch's default.
+        device: where this process runs the embedding networks (``ATNetEmbedding``'s
+            ``device``); ``None``: the CPU, unpinned.
         **env_kwargs: the other keyword arguments of :func:`make_pour_env` (one env worker).
     """
     if num_threads > 0:
@@ -386,5 +393,5 @@ def make_worker_env(
     if seed is not None:
         torch.manual_seed(seed + first_episode)
     net = load_embedding_net(embedding).eval()
-    return make_pour_env(ATNetEmbedding(net), target, seed=seed, first_episode=first_episode,
-                         **env_kwargs)
+    return make_pour_env(ATNetEmbedding(net, device=device), target, seed=seed,
+                         first_episode=first_episode, **env_kwargs)

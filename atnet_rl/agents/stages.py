@@ -12,6 +12,7 @@ import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig
 
 from atnet_rl.agents.collectors import check_backend
@@ -21,6 +22,7 @@ from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
 from atnet_rl.config import ConfigError
+from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import (
     EmbeddingNet,
     ImageSizeError,
@@ -87,6 +89,7 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
                        cfg.reward.source, cfg.expert.video is not None)
     check_select_cameras(cfg)
     check_refresh(cfg)
+    check_embedding_device(cfg)
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
     if cfg.env.layout == "expert" and cfg.expert.video is not None:
@@ -219,6 +222,31 @@ def check_cameras(checkpoint: dict, camera: str, source: str,
 def checkpoint_seeds(path: Path) -> set[int]:
     """The reset seeds of the demos an embedding checkpoint was trained on (``demo_seeds``)."""
     return {int(seed) for seed in read_checkpoint(path).get("demo_seeds", [])}
+
+
+def check_embedding_device(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` unless ``env.embedding_device`` names a device this machine
+    has: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (``cuda`` when torch sees one)."""
+    setting = cfg.env.embedding_device
+    valid = "cpu, cuda, cuda:N or auto (cuda when available)"
+    try:
+        device = resolve_device(str(setting))
+    except RuntimeError:
+        raise ConfigError(f"env.embedding_device must be {valid}, got {setting!r}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ConfigError(f"env.embedding_device must be {valid}, got {setting!r}")
+    if device.type == "cuda" and cfg.refresh.every_frames is not None:
+        raise ConfigError(f"refresh.every_frames trains the reward's network on the CPU: it "
+                          f"needs env.embedding_device=cpu, got {setting!r}")
+    if device.type == "cuda" and cfg.collector.backend == "ray":
+        raise ConfigError(f"collector.backend=ray runs its envs in Ray actors that ask for no "
+                          f"GPU (Ray hides the GPUs from them): it needs "
+                          f"env.embedding_device=cpu, got {setting!r}")
+    if device.type == "cuda" and device.index >= torch.cuda.device_count():
+        raise ConfigError(f"env.embedding_device={setting} but torch sees "
+                          f"{torch.cuda.device_count()} CUDA devices here "
+                          f"(torch.cuda.is_available() is {torch.cuda.is_available()}): use cpu "
+                          "or auto")
 
 
 def check_refresh(cfg: DictConfig) -> None:

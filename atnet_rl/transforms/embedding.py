@@ -118,6 +118,12 @@ class ATNetEmbedding(Transform):
         self.train(self.training)
         self._attention_shapes = self._measure_attention_shapes() if attention_keys else {}
 
+    @property
+    def device(self) -> torch.device | None:
+        """The device the network is pinned to (the ``device`` argument), or ``None`` when it
+        follows the transform."""
+        return self._pinned_device
+
     def train(self, mode: bool = True) -> ATNetEmbedding:
         super().train(mode)
         if not self.fine_tune:

@@ -25,6 +25,10 @@ env:
                             # random: a new random layout per episode (harder, paper's dataset)
   terminate_on_failure: false  # true: end an episode when the target topples or the cup leaves the
                             # workspace; off because the all-negative reward would pay for ending early
+  embedding_device: cpu     # where the embedding networks run (state, reward, the expert video, the
+                            # evaluations, in every process): cpu (the measured numbers) | cuda | cuda:N |
+                            # auto (cuda when available). The learner stays on the CPU: its small MLPs are
+                            # bound by per-update overhead, not arithmetic. Other devices give other bits
 
 state:
   time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
@@ -214,6 +218,7 @@ presets:
       size: 1               # the paper's one DDPG agent
     env:
       image_size: 299
+      embedding_device: auto  # Inception-v3 at 299 px: about 0.12 s per frame on two CPU cores
     demos:
       root: runs/datasets/pour_paper
       preset: paper
