@@ -39,10 +39,12 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import inspect
 import os
+import sys
 import types
 import typing
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -330,6 +332,24 @@ def parse_cli(argv: Sequence[str]) -> tuple[str | None, list[str], list[str]]:
         else:
             overrides.append(arg)
     return variant, overrides, positional
+
+
+def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str], doc: str | None,
+            config: str | os.PathLike) -> None:
+    """A recipe's command line: ``main(argv)``, except that ``-h`` / ``--help`` prints ``doc``
+    (the recipe's docstring) and where its keys are documented, and that a :class:`ConfigError`
+    (a key, value or input that cannot work) ends the process with its message and exit status
+    2, as argparse does, instead of a traceback."""
+    argv = list(argv)
+    if any(arg in ("-h", "--help") for arg in argv):
+        print(inspect.cleandoc(doc or ""))
+        print(f"\nEvery key of {config} (each one commented there) is overridable as key=value.")
+        return
+    try:
+        main(argv)
+    except ConfigError as err:
+        print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def save_config(cfg: DictConfig, path: str | os.PathLike) -> None:

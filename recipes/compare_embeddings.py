@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import envs
-from atnet_rl.config import parse_cli
+from atnet_rl.config import parse_cli, run_cli
 from atnet_rl.evaluation import ComparisonResult
 from atnet_rl.train import compare_embeddings, load_embedding_config
 
@@ -39,4 +39,4 @@ def main(argv: list[str]) -> ComparisonResult:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_cli(main, sys.argv[1:], __doc__, "recipes/configs/embedding/compare.yaml")

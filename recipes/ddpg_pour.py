@@ -69,7 +69,7 @@ from atnet_rl.agents.stages import (
     ensure_embedding,
     ensure_expert,
 )
-from atnet_rl.config import ConfigError, load_config, save_config, to_dict
+from atnet_rl.config import ConfigError, load_config, run_cli, save_config, to_dict
 from atnet_rl.files import file_digest, torch_save
 from atnet_rl.logging import RunLogger
 from atnet_rl.memory import peak_memory_bytes
@@ -343,4 +343,4 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_cli(main, sys.argv[1:], __doc__, CONFIG.relative_to(ROOT))

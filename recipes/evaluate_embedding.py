@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from atnet_rl.config import parse_cli
+from atnet_rl.config import parse_cli, run_cli
 from atnet_rl.distributed import resolve_device
 from atnet_rl.evaluation import evaluate_checkpoints, evaluation_options, markdown_table
 from atnet_rl.train import load_embedding_config
@@ -41,4 +41,4 @@ def main(argv: list[str]) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_cli(main, sys.argv[1:], __doc__, "recipes/configs/embedding/evaluate.yaml")

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 import envs
-from atnet_rl.config import parse_cli
+from atnet_rl.config import parse_cli, run_cli
 from atnet_rl.train import TrainResult, load_embedding_config, train_embedding
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
@@ -40,4 +40,4 @@ def main(argv: list[str]) -> TrainResult:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_cli(main, sys.argv[1:], __doc__, "recipes/configs/embedding/base.yaml")

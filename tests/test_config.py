@@ -4,7 +4,14 @@ import pytest
 from omegaconf import OmegaConf
 
 from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.config import ConfigError, leaf_keys, load_config, save_config, schema_keys
+from atnet_rl.config import (
+    ConfigError,
+    leaf_keys,
+    load_config,
+    run_cli,
+    save_config,
+    schema_keys,
+)
 from atnet_rl.train import load_embedding_config
 from atnet_rl.train_config import JOB_SCHEMAS, CompareJobConfig, EmbeddingTrainConfig
 
@@ -220,3 +227,43 @@ def test_typed_save_round_trip(tmp_path):
     cfg = load_config(DDPG_YAML, ["seed=7"], schema=DDPGConfig)
     save_config(cfg, tmp_path / "config.yaml")
     assert load_config(tmp_path / "config.yaml", schema=DDPGConfig) == cfg
+
+
+def test_run_cli_runs_main_on_the_arguments():
+    calls = []
+    run_cli(calls.append, ["seed=3", "x=1"], "doc", "c.yaml")
+    assert calls == [["seed=3", "x=1"]]
+
+
+@pytest.mark.parametrize("flag", ["-h", "--help"])
+def test_run_cli_prints_the_docstring_and_the_config_for_help(capsys, flag):
+    calls = []
+    run_cli(calls.append, ["seed=3", flag], """Trains a thing.
+
+        python recipes/thing.py seed=1
+    """, "recipes/configs/thing.yaml")
+    out = capsys.readouterr().out
+    assert calls == []
+    assert out == ("Trains a thing.\n\npython recipes/thing.py seed=1\n\nEvery key of "
+                   "recipes/configs/thing.yaml (each one commented there) is overridable as "
+                   "key=value.\n")
+
+
+def test_run_cli_ends_a_config_error_with_its_message_and_status_2(capsys):
+    def main(argv):
+        load_config(DDPG_YAML, argv)
+
+    with pytest.raises(SystemExit) as ended:
+        run_cli(main, ["collector.total_framez=3"], "doc", "c.yaml")
+    assert ended.value.code == 2
+    err = capsys.readouterr().err
+    assert err.endswith(": error: unknown config key 'collector.total_framez' (command line); "
+                        "did you mean 'collector.total_frames'?\n")
+
+
+def test_run_cli_lets_other_errors_through():
+    def main(argv):
+        raise KeyError("a bug, not an input")
+
+    with pytest.raises(KeyError, match="a bug"):
+        run_cli(main, [], "doc", "c.yaml")

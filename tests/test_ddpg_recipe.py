@@ -5,6 +5,7 @@ The runs use 32 px demos, two embedding iterations and a few 12-step episodes; t
 embedding are recorded once per module and reused by every run.
 """
 
+import ast
 import csv
 import json
 import os
@@ -429,6 +430,33 @@ def test_two_env_workers(shared, tmp_path):
 def checked(tmp_path: Path, *extra: str):
     cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, *extra), schema=DDPGConfig)
     return check_inputs(cfg, ["atnet"])
+
+
+@pytest.mark.parametrize(("recipe", "config"), [
+    ("ddpg_pour", "recipes/configs/ddpg_pour.yaml"),
+    ("train_embedding", "recipes/configs/embedding/base.yaml"),
+    ("evaluate_embedding", "recipes/configs/embedding/evaluate.yaml"),
+    ("compare_embeddings", "recipes/configs/embedding/compare.yaml"),
+])
+def test_the_key_value_recipes_answer_help(recipe, config):
+    path = ROOT / "recipes" / f"{recipe}.py"
+    helped = subprocess.run([sys.executable, str(path), "--help"], capture_output=True,
+                            text=True, cwd=ROOT, timeout=120)
+    summary = ast.get_docstring(ast.parse(path.read_text())).splitlines()[0]
+    assert helped.returncode == 0, helped.stderr[-2000:]
+    assert helped.stdout.startswith(summary + "\n")
+    assert helped.stdout.endswith(f"Every key of {config} (each one commented there) is "
+                                  "overridable as key=value.\n")
+    assert (ROOT / config).is_file()
+
+
+def test_a_wrong_key_ends_the_recipe_with_its_message_not_a_traceback(tmp_path):
+    refused = run_recipe(*tiny(tmp_path, tmp_path), "collector.total_framez=3", check=False)
+    assert refused.returncode == 2
+    assert refused.stderr.endswith("ddpg_pour.py: error: unknown config key "
+                                   "'collector.total_framez' (command line); did you mean "
+                                   "'collector.total_frames'?\n")
+    assert "Traceback" not in refused.stderr
 
 
 def test_unknown_key_is_named(tmp_path):
