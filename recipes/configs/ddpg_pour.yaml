@@ -218,7 +218,7 @@ presets:
       size: 1               # the paper's one DDPG agent
     env:
       image_size: 299
-      embedding_device: auto  # Inception-v3 at 299 px: about 0.12 s per frame on two CPU cores
+      embedding_device: auto  # Inception-v3 at 299 px: 25x the default net's time per frame on a CPU
     demos:
       root: runs/datasets/pour_paper
       preset: paper
