@@ -7,7 +7,14 @@
 import gymnasium
 
 import envs.bullet  # noqa: F401  (first: imports pybullet without its banner)
-from envs.cameras import FIRST_PERSON, SEEN_CAMERAS, UNSEEN_CAMERAS, CameraSpec, camera_spec
+from envs.cameras import (
+    CAMERAS,
+    FIRST_PERSON,
+    SEEN_CAMERAS,
+    UNSEEN_CAMERAS,
+    CameraSpec,
+    camera_spec,
+)
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES
 from envs.pour_env import MAX_JOINT_VELOCITY, TASK_STATE_NAMES, TASK_STATE_SCALE, PourEnv
@@ -19,6 +26,7 @@ __all__ = [
     "MAX_JOINT_VELOCITY",
     "TASK_STATE_NAMES",
     "TASK_STATE_SCALE",
+    "CAMERAS",
     "SEEN_CAMERAS",
     "UNSEEN_CAMERAS",
     "CameraSpec",

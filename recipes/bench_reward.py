@@ -21,7 +21,13 @@ improve, one that misses a target the ceilings miss too is limited by the reward
 
 The reference expert is recorded as the recipe records its expert demo
 (``record_expert_demo``: ``reset(seed=--expert-seed)``, the scripted expert seeded alike), and
-every scorer's expert trajectory comes from that one rollout. The groups, ``--episodes`` each,
+every scorer's expert trajectory comes from that one rollout. ``--expert-camera C`` films it
+from camera ``C`` (the recipe's ``expert.camera``: another angle and distance, a seen or an
+unseen camera) while every group is still seen from the agent's ``--camera``: the reward check
+across views. Each embedding's cross-view alignment error (the agent's camera against ``C`` on
+the ``expert`` group's pours, rendered from both) is printed beside its scores; it judges only
+which moment is nearest, so the returns, the agent's among them, say whether the distance
+across views still ranks the pour first. The groups, ``--episodes`` each,
 all in the reference's scene (``layout_seed=--expert-seed``) from their own start poses:
 
 - ``expert``: the scripted expert with other timing jitter and start pose than the reference,
@@ -69,6 +75,8 @@ Usage:
     python recipes/bench_reward.py --checkpoint runs/train_embedding/atnet/best.pt
     python recipes/bench_reward.py --ceilings joints state
     python recipes/bench_reward.py --checkpoint a/best.pt b/best.pt --ceilings state --episodes 8
+    python recipes/bench_reward.py --checkpoint a.pt b.pt --worst-case --expert-camera unseen_1 \
+        --agent-run runs/ddpg_pour/xview
 """
 
 from __future__ import annotations
@@ -88,9 +96,10 @@ from tqdm import tqdm
 
 import envs
 from atnet_rl.agents.agent_demos import run_episodes
-from atnet_rl.agents.expert_video import ExpertVideo
+from atnet_rl.agents.expert_video import ExpertVideo, expert_scene_seed
 from atnet_rl.agents.reward_sources import SOURCE_KEYS, AlignmentTarget, alignment_target
 from atnet_rl.agents.stages import EmbeddingMismatchError, check_cameras
+from atnet_rl.metrics import alignment_error
 from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
 from envs.pour_env import HOME_JOINTS
@@ -131,6 +140,7 @@ class Episode:
     beads: float  # fraction of the beads in the target at the end
     seed: int  # the reset / policy seed
     views: tuple[np.ndarray, ...] = ()  # uint8 [steps + 1, H, W, 3] of each reward camera
+    filmed: np.ndarray | None = None  # uint8 [steps + 1, H, W, 3] from --expert-camera
 
 
 class HackPolicy:
@@ -158,13 +168,14 @@ class HackPolicy:
 
 def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, image_size: int,
             steps: int, hack_moves: bool = False, actions: np.ndarray | None = None,
-            reward_cameras: tuple[str, ...] = ()) -> Episode:
+            reward_cameras: tuple[str, ...] = (), filmed_by: str | None = None) -> Episode:
     """One episode of ``group`` in the scene of ``layout_seed`` from the start pose of
     ``policy_seed`` (as the recipe's ``env.layout=expert``). ``layout_seed=None`` is a plain
     ``reset(seed=policy_seed)``, as ``record_expert_demo`` records the recipe's expert.
     ``hack_moves``: a ``hack`` episode that moves on to its second target halfway; ``actions``
     [steps, 6]: the ``agent`` group's recorded actions, replayed; ``reward_cameras``: also render
-    these cameras every frame (``Episode.views``)."""
+    these cameras every frame (``Episode.views``); ``filmed_by``: and this one
+    (``Episode.filmed``, the expert camera)."""
     env = envs.PourEnv(image_size=image_size, policy_camera=camera, max_episode_steps=steps,
                        terminate_on_failure=False)
     try:
@@ -194,18 +205,22 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
 
         pixels, joints, states = [obs["pixels"]], [obs["joint_pos"]], [info["task_state"]]
         views = [[env.render_camera(c)] for c in reward_cameras]
+        filmed = [env.render_camera(filmed_by)] if filmed_by is not None else None
         for _ in range(steps):
             obs, _, _, _, info = env.step(policy(obs))
             pixels.append(obs["pixels"])
             for view, c in zip(views, reward_cameras, strict=True):
                 view.append(env.render_camera(c))
+            if filmed is not None:
+                filmed.append(env.render_camera(filmed_by))
             joints.append(obs["joint_pos"])
             states.append(info["task_state"])
     finally:
         env.close()
     return Episode(np.stack(pixels), np.stack(joints).astype(np.float32),
                    np.stack(states).astype(np.float32), float(info["beads_in_target"]),
-                   int(policy_seed), tuple(np.stack(v) for v in views))
+                   int(policy_seed), tuple(np.stack(v) for v in views),
+                   None if filmed is None else np.stack(filmed))
 
 
 def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image_size: int,
@@ -218,9 +233,10 @@ def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image
             fewer episodes.
     """
     cfg, found = run_episodes(run)
-    if cfg.env.layout != "expert" or cfg.expert.seed != layout_seed:
+    scene = expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
+    if scene != layout_seed:
         raise ValueError(f"{run} was not collected in the scene of --expert-seed {layout_seed} "
-                         f"(env.layout={cfg.env.layout}, expert.seed={cfg.expert.seed})")
+                         f"(env.layout={cfg.env.layout}, its scene's seed {scene})")
     found = [e for e in found if len(e.actions) == steps]
     if len(found) < episodes:
         raise ValueError(f"{run} holds {len(found)} complete episodes of {steps} steps, "
@@ -287,12 +303,25 @@ def episode_rewards(frames: np.ndarray, embedding: ATNetEmbedding,
     return score_steps(e, reward)
 
 
+def cross_view_alignment_error(episodes: list[Episode], embedding: ATNetEmbedding) -> float:
+    """The alignment error (:func:`atnet_rl.metrics.alignment_error`) between each episode's
+    policy camera and its expert camera (``Episode.filmed``; the policy camera again where it
+    has none, which gives 0): how well the embedding finds the same moment across the views."""
+    with torch.no_grad():
+        pairs = [[embedding.embed(torch.from_numpy(e.pixels)),
+                  embedding.embed(torch.from_numpy(e.pixels if e.filmed is None else e.filmed))]
+                 for e in episodes]
+    return alignment_error(pairs)
+
+
 def embedding_target(reference: Episode, embedding: ATNetEmbedding,
                      cameras: tuple[str, ...] = ()) -> AlignmentTarget:
     """What ``reward.source=embedding`` compares, built by the recipe's own
-    ``alignment_target`` from the reference expert's frames, with ``reward.cameras=cameras``
-    (``reference.views``, in that order)."""
-    expert = ExpertVideo(reference.pixels, None, Path(f"reference expert {reference.seed}"),
+    ``alignment_target`` from the reference expert's frames (``reference.filmed`` when it was
+    filmed from another camera than the agent's, as ``expert.camera`` records it), with
+    ``reward.cameras=cameras`` (``reference.views``, in that order)."""
+    frames = reference.pixels if reference.filmed is None else reference.filmed
+    expert = ExpertVideo(frames, None, Path(f"reference expert {reference.seed}"),
                          views=dict(zip(cameras, reference.views, strict=True)))
     return alignment_target("embedding", expert, embedding, cameras)
 
@@ -469,6 +498,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--expert-seed", type=int, default=10007,
                         help="layout and jitter seed of the expert video (ddpg_pour: expert.seed)")
     parser.add_argument("--camera", default="third_person_0", help="the agent's policy camera")
+    parser.add_argument("--expert-camera", default=None,
+                        help="film the reference expert from this camera (ddpg_pour: "
+                             "expert.camera; default --camera); every group is still seen from "
+                             "--camera")
     parser.add_argument("--reward-cameras", nargs="+", default=[],
                         help="the recipe's reward.cameras: other seen cameras whose view also "
                              "enters the embedding reward")
@@ -492,6 +525,10 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("nothing to score: give --checkpoint and/or --ceilings")
     if args.worst_case and len(set(args.checkpoint)) < 2:
         parser.error("--worst-case needs at least two different --checkpoint files")
+    if args.expert_camera is not None and args.expert_camera not in envs.CAMERAS:
+        parser.error(f"--expert-camera {args.expert_camera!r} is not a camera of the pour world; "
+                     f"expected one of {list(envs.CAMERAS)}")
+    filmed_by = None if args.expert_camera in (None, args.camera) else args.expert_camera
     torch.set_num_threads(args.threads)
 
     for path in args.checkpoint:
@@ -511,13 +548,14 @@ def main(argv: list[str] | None = None) -> dict:
 
     views = tuple(dict.fromkeys(args.reward_cameras))
     reference = rollout("expert", None, args.expert_seed, args.camera, image_size, args.steps,
-                        reward_cameras=views)
+                        reward_cameras=views, filmed_by=filmed_by)
     seeds = args.seed * 1000 + 100 + np.arange(args.episodes)
     runs = [(g, int(s)) for g in GROUPS if g != "hack" for s in seeds]
     by_group: dict[str, list[Episode]] = {g: [] for g in GROUPS}
     for g, s in tqdm(runs, desc="rollouts", unit="episode"):
         by_group[g].append(rollout(g, args.expert_seed, s, args.camera, image_size, args.steps,
-                                   reward_cameras=views))
+                                   reward_cameras=views,
+                                   filmed_by=filmed_by if g == "expert" else None))
     by_group["hack"] = hack_episodes(reference, args.expert_seed, int(seeds[0]), args.episodes,
                                      args.camera, image_size, args.steps, reward_cameras=views)
     groups = GROUPS
@@ -529,12 +567,14 @@ def main(argv: list[str] | None = None) -> dict:
     beads = np.array([e.beads for e in episodes]).reshape(len(groups), args.episodes)
 
     scorers: dict[str, Callable[[Episode], np.ndarray]] = {}
+    scored_by: dict[str, ATNetEmbedding] = {}
     for w in dict.fromkeys(args.windows):
         tag = f" (window {w})" if w else ""
         for path, embedding in embeddings.items():
             reward = make_reward(embedding_target(reference, embedding, views), window=w)
             scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
                 e.pixels, emb, r, e.views)
+            scored_by[path + tag] = embedding
         if args.worst_case:
             members = [scorers[path + tag] for path in embeddings]
             scorers[WORST_CASE + tag] = lambda e, m=members: np.min([f(e) for f in m], axis=0)
@@ -545,7 +585,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"\nreference expert: seed {args.expert_seed}, {args.camera}"
+    print(f"\nreference expert: seed {args.expert_seed}, filmed from {filmed_by or args.camera}"
+          + (f" (the agent's camera: {args.camera})" if filmed_by else "")
           + (f" (reward cameras {list(views)})" if views else "") + f", {reference.beads:.0%} "
           f"beads; {args.episodes} episodes per group of {args.steps} steps; hack seeds "
           f"{[e.seed for e in by_group['hack']]}")
@@ -558,6 +599,12 @@ def main(argv: list[str] | None = None) -> dict:
         results[name] = {"kind": "ceiling" if name.startswith("ceiling:") else "embedding",
                          **score(per_step.sum(-1), beads, groups)}
         report(name, results[name])
+        if name in scored_by:  # one embedding's scorer: its own cross-view alignment error
+            embedding = scored_by[name]
+            error = cross_view_alignment_error(by_group["expert"], embedding)
+            results[name]["cross_view_alignment_error"] = error
+            print(f"  alignment error {args.camera} -> {filmed_by or args.camera} on the "
+                  f"{args.episodes} expert pours: {error:.2%}")
         for k, g in enumerate(groups):
             ax.plot(np.arange(1, args.steps + 1), per_step[k].mean(0), label=g)
         title = name if name.startswith(("ceiling:", WORST_CASE)) else Path(name).parent.name
@@ -571,6 +618,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"  {'PASS' if result['pass'] else 'FAIL'}  {name}"
               + (f" (failed: {', '.join(failed)})" if failed else ""))
     meta = {"expert_seed": args.expert_seed, "camera": args.camera,
+            "expert_camera": filmed_by or args.camera,
             "reward_cameras": list(views), "steps": args.steps,
             "episodes_per_group": args.episodes, "seed": args.seed, "image_size": image_size,
             "success_threshold": SUCCESS, "reference_beads": reference.beads,

@@ -32,6 +32,7 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 from atnet_rl.agents.ddpg import TrainingCheckpoint
+from atnet_rl.agents.expert_video import expert_scene_seed
 from atnet_rl.transforms import TimeFeature
 from envs.cameras import FIRST_PERSON, SEEN_CAMERAS
 from envs.recording import replay_rollout
@@ -206,7 +207,7 @@ def record_agent_demos(
                                  pour_fraction=float(cfg.eval.success_threshold))
     except ValueError as error:
         raise ValueError(f"{run_dir}: {error}") from None
-    layout_seed = cfg.expert.seed if cfg.env.layout == "expert" else None
+    layout_seed = expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
     written = []
     for i, episode in enumerate(tqdm(chosen, desc="agent demos", disable=not progress)):
         cameras = [FIRST_PERSON[0], SEEN_CAMERAS[i % len(SEEN_CAMERAS)]]

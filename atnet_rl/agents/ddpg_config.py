@@ -97,6 +97,7 @@ class EmbeddingConfig:
 @dataclass
 class ExpertConfig:
     video: str | None = MISSING
+    camera: str | None = MISSING
     seed: int = MISSING
     failure: str | None = MISSING
     fps: float | None = MISSING

@@ -159,6 +159,41 @@ def load_expert_video(
                        report=report)
 
 
+def demo_seed(path: str | os.PathLike) -> int | None:
+    """The reset seed a demo directory's ``meta.json`` names (``"seed"``), which fixes its scene;
+    None for a video file or a demo that names none."""
+    meta = Path(path) / "meta.json"
+    if not meta.is_file():
+        return None
+    try:
+        seed = json.loads(meta.read_text()).get("seed")
+    except (json.JSONDecodeError, AttributeError):
+        raise ExpertVideoError(f"{meta} is not a JSON object") from None
+    return None if seed is None else int(seed)
+
+
+def expert_scene_seed(layout: str, video: str | os.PathLike | None, seed: int) -> int | None:
+    """The seed of the scene every episode is built in (``env.layout=expert``): the recorded
+    expert's ``seed``, or the seed a demo directory given as the expert ``video`` names
+    (:func:`demo_seed`); None with ``layout="random"`` (a new scene each episode).
+
+    Raises:
+        ExpertVideoError: ``layout="expert"`` with a video whose scene is unknown.
+    """
+    if layout != "expert":
+        return None
+    if video is None:
+        return seed
+    scene = demo_seed(video)
+    if scene is None:
+        raise ExpertVideoError(
+            f"env.layout=expert starts every episode in the scene of the expert video, and "
+            f"{video} is not a demo directory whose meta.json names its reset seed (\"seed\"): "
+            "set env.layout=random"
+        )
+    return scene
+
+
 def write_expert_demo(
     directory: str | os.PathLike,
     frames: np.ndarray,

@@ -24,7 +24,7 @@ from atnet_rl.agents.actor_critic import make_actor, make_critic, make_explorati
 from atnet_rl.agents.background_eval import BackgroundEvaluator, EvaluationSettings
 from atnet_rl.agents.collectors import RayCluster
 from atnet_rl.agents.ddpg import Learner, forced_per_update
-from atnet_rl.agents.expert_video import ExpertVideo
+from atnet_rl.agents.expert_video import ExpertVideo, expert_scene_seed
 from atnet_rl.agents.imitation_env import (
     WORKER_SEED_STRIDE,
     make_pour_env,
@@ -98,7 +98,7 @@ def make_envs(
     common = dict(
         image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
         num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
-        layout_seed=cfg.expert.seed if cfg.env.layout == "expert" else None,
+        layout_seed=expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed),
         time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
         terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,

@@ -16,7 +16,14 @@ import torch
 from omegaconf import DictConfig
 
 from atnet_rl.agents.collectors import check_backend
-from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
+from atnet_rl.agents.expert_video import (
+    ExpertVideo,
+    ExpertVideoError,
+    demo_seed,
+    expert_scene_seed,
+    load_expert_video,
+    record_expert_demo,
+)
 from atnet_rl.agents.factories import make_cluster
 from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
@@ -92,11 +99,12 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
     check_embedding_device(cfg)
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
-    if cfg.env.layout == "expert" and cfg.expert.video is not None:
-        raise ConfigError(
-            "env.layout=expert starts every episode in the scene of the recorded expert; with "
-            "your own expert.video the scene is unknown: set env.layout=random"
-        )
+    check_expert_camera(cfg)
+    if cfg.expert.video is not None:
+        try:
+            expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
+        except ExpertVideoError as err:
+            raise ConfigError(str(err)) from None
     c = cfg.collector
     check_backend(c.backend, make_cluster(cfg), c.num_collectors)
     if c.frames_per_batch % (c.num_workers * c.num_collectors):
@@ -249,6 +257,27 @@ def check_embedding_device(cfg: DictConfig) -> None:
                           "or auto")
 
 
+def check_expert_camera(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` unless ``expert.camera`` is null or names a camera of the pour
+    world (``envs.CAMERAS``), for an expert recorded here."""
+    import envs
+
+    camera = cfg.expert.camera
+    if camera is None:
+        return
+    if camera not in envs.CAMERAS:
+        raise ConfigError(f"expert.camera={camera!r} is not a camera of the pour world; expected "
+                          f"one of {list(envs.CAMERAS)} (null: env.policy_camera)")
+    if cfg.expert.video is not None:
+        raise ConfigError("expert.camera films the expert recorded here; your expert.video was "
+                          "filmed already: use expert.camera=null")
+
+
+def expert_camera(cfg: DictConfig) -> str:
+    """The camera the recorded expert is filmed from: ``expert.camera``, else the policy camera."""
+    return cfg.expert.camera or cfg.env.policy_camera
+
+
 def check_refresh(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for a ``refresh`` block that cannot run (checked only when
     ``refresh.every_frames`` is set, except the interval itself)."""
@@ -377,10 +406,17 @@ def check_select_cameras(cfg: DictConfig) -> None:
 
 def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
                   user_video: ExpertVideo | None) -> ExpertVideo:
-    """The expert video: the user's, or one recorded from the policy camera with a seed that
+    """The expert video: the user's, or one recorded from :func:`expert_camera` with a seed that
     none of ``demo_seeds`` (the embeddings' training demos) is, and from each reward camera and
-    selection camera (``ExpertVideo.views``)."""
+    selection camera (``ExpertVideo.views``). A user's demo directory that names its seed must
+    not be one of ``demo_seeds`` either."""
     if user_video is not None:
+        seed = demo_seed(user_video.source) if user_video.source.is_dir() else None
+        if seed in demo_seeds:
+            raise ConfigError(
+                f"expert.video={user_video.source} was recorded with seed {seed}, the seed of a "
+                "demo the embedding trained on: the expert video must be one it never saw"
+            )
         return user_video
     seed = cfg.expert.seed
     if seed in demo_seeds:
@@ -388,7 +424,7 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
             f"expert.seed={seed} is the seed of a demo the embedding trained on: the expert "
             "video must be one it never saw; pick another expert.seed"
         )
-    expert = _expert_from(cfg, cfg.env.policy_camera)
+    expert = _expert_from(cfg, expert_camera(cfg))
     # The same episode from each reward camera: the seed fixes the scene, the start pose and the
     # scripted expert's jitter, and rendering does not touch the physics.
     expert.views = {c: _expert_from(cfg, c).frames

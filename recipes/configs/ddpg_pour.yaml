@@ -72,7 +72,11 @@ embedding:
   overrides: []             # extra key=value overrides for the embedding trainer's config
 
 expert:
-  video: null               # your own expert video (file or demo dir); null: record one
+  video: null               # your own expert video (file or demo dir); null: record one. A demo dir whose
+                            # meta.json names its reset seed may keep its scene (env.layout=expert)
+  camera: null              # the camera the recorded expert is filmed from (envs.CAMERAS: first_person, a
+                            # seen or an unseen third-person camera); null: env.policy_camera. The agent's
+                            # camera does not change
   seed: 10007               # seed of the recorded expert demo (not used by the demo dataset)
   failure: null             # record a failed expert instead: miss | early | topple | shallow
   fps: null                 # frame rate of expert.video (null: the container's); resampled to the env's 20 Hz
