@@ -155,6 +155,8 @@ class EmbeddingTrainer:
         seed = cfg.seed
         torch.manual_seed(seed)  # the net's initial weights
         self.net = build_net(to_dict(cfg.embedding))
+        if cfg.train.init_from is not None:
+            self.record = self._start_from(Path(cfg.train.init_from))
         self.sampler = TimeContrastiveSampler(
             train_data, sequences_per_batch=cfg.data.sequences_per_batch,
             steps_per_sequence=cfg.data.steps_per_sequence, augment=cfg.data.augment,
@@ -170,6 +172,27 @@ class EmbeddingTrainer:
         self.model: torch.nn.Module = self.net
         self.optimizer: torch.optim.Optimizer | None = None
         self.logger: RunLogger  # made by fit(): it needs the resumed step
+
+    def _start_from(self, path: Path) -> dict[str, Any]:
+        """Loads the weights of the embedding checkpoint ``path`` (``train.init_from``) into the
+        net, and returns the training record widened by what that checkpoint was trained on:
+        its demos' seeds and cameras are the fine-tuned net's too (an expert video must be none
+        of them)."""
+        if not path.is_file():
+            raise FileNotFoundError(f"train.init_from={path} does not exist")
+        checkpoint = read_checkpoint(path)
+        differences = config_differences(checkpoint["config"], self.net.config)
+        if checkpoint["architecture"] != self.net.architecture or differences:
+            found = [f"architecture {checkpoint['architecture']} != {self.net.architecture}"]
+            raise ValueError(
+                f"train.init_from={path} holds another net than the config asks for: "
+                + "; ".join(differences or found)
+            )
+        self.net.load_state_dict(checkpoint["state_dict"])
+        record = dict(self.record)
+        record["cameras"] = {**(checkpoint.get("cameras") or {}), **record["cameras"]}
+        record["demo_seeds"] = sorted({*checkpoint.get("demo_seeds", []), *record["demo_seeds"]})
+        return record
 
     def _open(self, split: str, setting: str) -> MultiViewVideos:
         return open_split(

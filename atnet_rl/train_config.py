@@ -78,6 +78,7 @@ class TrainLoopConfig:
     """The ``train`` block."""
 
     max_iterations: int = MISSING
+    init_from: str | None = MISSING
     eval_every: int = MISSING
     patience: int = MISSING
     min_delta: float = MISSING

@@ -92,12 +92,18 @@ class DatasetPreset:
     test: int
     test_unseen: int
     train_play: int = 0
+    # third-person cameras per demo beside the first-person one (the paper's dataset: 1); with
+    # more, two third-person views of one moment meet in a batch as anchor and positive
+    third_person_views: int = 1
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"DatasetPreset.{f.name} must be an integer >= 0, got {value!r}")
+        if not 1 <= self.third_person_views <= len(SEEN_CAMERAS):
+            raise ValueError(f"DatasetPreset.third_person_views must be in 1..{len(SEEN_CAMERAS)}"
+                             f", got {self.third_person_views}")
         if self.train_play > DATASET_SEED_STRIDE - PLAY_SEED_OFFSET:
             raise ValueError(
                 f"DatasetPreset.train_play must be at most {DATASET_SEED_STRIDE - PLAY_SEED_OFFSET}"
@@ -559,6 +565,25 @@ class DemoJob:
     play: str | None = None
 
 
+def demo_cameras(cameras: Sequence[str], index: int, count: int) -> tuple[str, ...]:
+    """The first-person camera and ``count`` of ``cameras`` for demo ``index``: the first one
+    round-robin (``cameras[index % len(cameras)]``), the others drawn without repeats from the
+    rest by a generator seeded with ``index``, so that over a dataset every two cameras meet in
+    some demo (with a fixed stride, cameras of different residues never would).
+
+    Examples:
+        >>> demo_cameras(["a", "b", "c", "d"], 1, 1)
+        ('first_person', 'b')
+        >>> len(set(demo_cameras(["a", "b", "c", "d"], 3, 3)))
+        4
+    """
+    count = min(count, len(cameras))
+    first = index % len(cameras)
+    rest = [c for k, c in enumerate(cameras) if k != first]
+    drawn = np.random.default_rng(index).choice(len(rest), count - 1, replace=False)
+    return (FIRST_PERSON[0], cameras[first], *(rest[k] for k in drawn))
+
+
 def dataset_jobs(preset: str | DatasetPreset = "default", seed: int = 0) -> list[DemoJob]:
     """Every demo of a dataset in its fixed order (which fixes each demo's seed)."""
     if isinstance(preset, str):
@@ -567,35 +592,36 @@ def dataset_jobs(preset: str | DatasetPreset = "default", seed: int = 0) -> list
                 f"unknown preset {preset!r}; expected one of {sorted(DATASET_PRESETS)}"
             )
         preset = DATASET_PRESETS[preset]
-    plan: list[tuple[str, str, str, str | None]] = []
+    views = preset.third_person_views
+    plan: list[tuple[str, str, tuple[str, ...], str | None]] = []
     for i in range(preset.train):
-        plan.append(("train", f"pour_{i:04d}", SEEN_CAMERAS[i % len(SEEN_CAMERAS)], None))
+        plan.append(("train", f"pour_{i:04d}", demo_cameras(SEEN_CAMERAS, i, views), None))
     for i in range(preset.train_failed):
         kind = FAILURE_KINDS[i % len(FAILURE_KINDS)]
-        camera = SEEN_CAMERAS[(i + preset.train) % len(SEEN_CAMERAS)]
-        plan.append(("train", f"failed_{kind}_{i:04d}", camera, kind))
-    for split, count, cameras in (
+        cameras = demo_cameras(SEEN_CAMERAS, i + preset.train, views)
+        plan.append(("train", f"failed_{kind}_{i:04d}", cameras, kind))
+    for split, count, seen_by in (
         ("val", preset.val, SEEN_CAMERAS),
         ("test", preset.test, SEEN_CAMERAS),
         ("test_unseen", preset.test_unseen, UNSEEN_CAMERAS),
     ):
         for i in range(count):
-            plan.append((split, f"pour_{i:04d}", cameras[i % len(cameras)], None))
+            plan.append((split, f"pour_{i:04d}", demo_cameras(seen_by, i, views), None))
     if len(plan) > PLAY_SEED_OFFSET:
         raise ValueError(
             f"a dataset holds at most {PLAY_SEED_OFFSET} demos besides play demos, got {len(plan)}"
         )
     jobs = [
-        DemoJob(split, name, seed * DATASET_SEED_STRIDE + k, (FIRST_PERSON[0], camera), failure)
-        for k, (split, name, camera, failure) in enumerate(plan)
+        DemoJob(split, name, seed * DATASET_SEED_STRIDE + k, cameras, failure)
+        for k, (split, name, cameras, failure) in enumerate(plan)
     ]
     # Play demos: their own seed range, so they never move or reuse another demo's seed.
     for i in range(preset.train_play):
         kind = PLAY_KINDS[i % len(PLAY_KINDS)]
-        camera = SEEN_CAMERAS[(i + preset.train + preset.train_failed) % len(SEEN_CAMERAS)]
+        cameras = demo_cameras(SEEN_CAMERAS, i + preset.train + preset.train_failed, views)
         jobs.append(DemoJob(
             "train", f"play_{kind}_{i:04d}", seed * DATASET_SEED_STRIDE + PLAY_SEED_OFFSET + i,
-            (FIRST_PERSON[0], camera), None, kind,
+            cameras, None, kind,
         ))
     return jobs
 

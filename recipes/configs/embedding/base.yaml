@@ -57,6 +57,9 @@ optim:
 
 train:
   max_iterations: 2000      # iteration budget (early stopping may end sooner)
+  init_from: null           # an embedding checkpoint (same architecture and net config) whose weights
+                            # start the net instead of a random init: fine-tuning, e.g. a shipped
+                            # embedding on demos with more views each; null: from scratch
   eval_every: 100           # validation alignment error (and last.pt) every so many iterations
   patience: 10              # stop after this many validations without improvement; 0: never
   min_delta: 0.0            # an improvement must lower the validation error by more than this
