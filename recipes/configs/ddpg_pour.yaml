@@ -1,13 +1,13 @@
 # DDPG on the pour world with an AT-Net (or TCN) expert-alignment reward (paper Section II-C).
 # Every key is overridable: `python recipes/ddpg_pour.py collector.total_frames=2000 seed=3`;
 # `preset=paper` applies the `presets.paper` block below (then the other overrides).
-# Defaults: the whole pipeline in about 25 minutes on two CPU cores: two agents, 40000 frames, the
-# budget measured to pour on seeds 0-5 (preset=single: one agent, 20000 frames, 11 minutes, pours on 3 of 6).
+# Defaults: the whole pipeline on the CPU, two agents and 40000 frames; preset=single: one agent,
+# 20000 frames. What each measured, and on which machine: docs/results.md.
 
 seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
 num_threads: 1              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default.
-                            # 1: the MLP updates gain nothing from more, and oversubscribed shared cores
-                            # cost 20x (measured 46 ms vs 800 ms per DDPG update on 2 busy cores)
+                            # 1: the small MLP updates gain nothing from more threads, and more threads
+                            # than free cores slow every update down (docs/results.md)
 compare: false              # true: also run the same job with the TCN embedding; one figure for both
 
 run:
@@ -26,9 +26,9 @@ env:
   terminate_on_failure: false  # true: end an episode when the target topples or the cup leaves the
                             # workspace; off because the all-negative reward would pay for ending early
   embedding_device: cpu     # where the embedding networks run (state, reward, the expert video, the
-                            # evaluations, in every process): cpu (the measured numbers) | cuda | cuda:N |
-                            # auto (cuda when available). The learner stays on the CPU: its small MLPs are
-                            # bound by per-update overhead, not arithmetic. Other devices give other bits
+                            # evaluations, in every process): cpu | cuda | cuda:N | auto (cuda when
+                            # available). The learner stays on the CPU: its small MLPs are bound by
+                            # per-update overhead, not arithmetic. Other devices give other bits
 
 state:
   time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
@@ -91,8 +91,8 @@ reward:
                             # the shipped embedding's alone (no reward.cameras, refresh, compare), none
                             # otherwise; []: none, the paper's reward. Every backend: a multi_sync / ray
                             # collector process embeds with its own copy of each member
-  scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)||; 0.1 keeps the critic's targets
-                            # O(100): measured, at 1.0 the default run's reward collapsed near episode 230
+  scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)|| (a factor, no unit); 0.1 keeps the
+                            # critic's targets O(100) (docs/results.md: what 1.0 did)
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
   normalize: true           # divide by the expert's mean step distance: a constant factor (same optimum
                             # as the paper's reward) that brings rewards to O(1) whatever the embedding's scale
@@ -123,13 +123,13 @@ loss:
   noise_clip: 0.5           # td3: that noise is clipped to +-noise_clip
   policy_delay: 2           # td3: one actor update every so many critic updates
   gamma: 0.99               # discount (paper)
-  n_steps: 3                # n-step TD targets (1: DDPG's one-step target); with time_frequencies=4 it
-                            # took the joints ceiling from 0/10 to 10/10 pours (docs/quickstart.md)
+  n_steps: 3                # n-step TD targets, in env steps (1: DDPG's one-step target); the value
+                            # estimator discounts by gamma^n_steps
   loss_function: l2         # critic regression loss: l2 | l1 | smooth_l1
   target_update_eps: 0.995  # SoftUpdate: target <- eps * target + (1 - eps) * online
   bootstrap_time_limit: true  # true: TorchRL's rule, a time-out bootstraps from the last observation;
                             # false: the episode's last step ends the task, no value after it (Pardo et
-                            # al. 2018); measured: 7 of 50 held-out pours against 30 (docs/results.md)
+                            # al. 2018)
 
 network:
   hidden_sizes: [256, 256]  # actor and critic MLP widths
@@ -149,10 +149,7 @@ population:                 # beyond the paper: several agents in one run (atnet
   size: 2                   # actor-critic pairs learning side by side from one replay buffer, each collecting
                             # every size-th collector batch with the exploration noise above; every evaluation
                             # scores each, and the kept actor is the best of any. 1: the plain DDPG run (the
-                            # paper's). Costs size x the updates and the evaluations, not more frames. Measured
-                            # (docs/results.md, "A population of agents"), held-out pours of 10 on seeds 0-5:
-                            # 2 with 40000 frames (the default) 10, 9, 9, 10, 10, 10; 1 with 20000 (preset=single)
-                            # 10, 8, 0, 2, 10, 0; 2 with 20000 3, 1, 10, 10, 7, 1
+                            # paper's). Costs size x the updates and the evaluations, not more frames
 collector:
   backend: single           # single: TorchRL's Collector in this process; pipelined: the same in a second process,
                             # one batch ahead (it collects the next batch while this process learns, with the
@@ -203,9 +200,7 @@ eval:
   video_fps: 20             # frame rate of the side-by-side video
 
 presets:
-  single:                   # one agent, 20000 frames: the default before two agents, with which most tables of
-                            # docs/results.md and docs/quickstart.md were measured (their "default", "one agent");
-                            # pours on 10, 8, 0, 2, 10, 0 of 10 held-out start poses on seeds 0-5; 11 minutes
+  single:                   # one agent (population.size=1, the plain DDPG run), 20000 frames
     population:
       size: 1
     collector:
@@ -218,7 +213,7 @@ presets:
       size: 1               # the paper's one DDPG agent
     env:
       image_size: 299
-      embedding_device: auto  # Inception-v3 at 299 px: 25x the default net's time per frame on a CPU
+      embedding_device: auto  # Inception-v3 at 299 px: the embedding nets on a GPU when torch sees one
     demos:
       root: runs/datasets/pour_paper
       preset: paper

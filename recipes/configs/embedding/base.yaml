@@ -24,8 +24,7 @@ data:
   steps_per_sequence: 16    # K: time steps per sequence; a batch holds S*K (anchor, positive) pairs
   window: 580               # the K steps come from a window of this many consecutive frames (TCN)
   augment: false            # TCN augmentation (zoom, brightness, saturation) per image; off for
-                            # the CPU budget: measured, with it the small net stays at the chance
-                            # loss ln(32) for the first hundreds of steps (preset=paper: on)
+                            # the small net of the CPU budget (docs/results.md says why; preset=paper: on)
   align_successes: false    # ours, beyond the paper: the same K steps in every sequence of a batch,
                             # and the demos whose meta.json says "success": true share one label
                             # per step (atnet_rl.data.TimeContrastiveSampler)

@@ -7,10 +7,10 @@ compare:
   root: runs/compare_embeddings  # results in <root>/<name>/ (one run dir per variant inside)
   name: default             # the comparison's name
 
-# The CPU budget (small backbone, 64 px): both nets trained and evaluated in about 20 minutes on
-# two CPU cores. preset=paper replaces it with the paper's (see base.yaml).
+# The CPU budget (small backbone, 64 px; docs/results.md has what it measured and how long it
+# took). preset=paper replaces it with the paper's (see base.yaml).
 train:
-  max_iterations: 1500      # iterations per net (AT-Net ~4 min, TCN ~15 min on two idle cores)
+  max_iterations: 1500      # training iterations per net
   eval_every: 250           # validations per net: max_iterations / eval_every
 eval:
   frame_stride: 2           # validation embeds every 2nd frame (evaluation embeds all)
