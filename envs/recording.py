@@ -568,8 +568,9 @@ class DemoJob:
 def demo_cameras(cameras: Sequence[str], index: int, count: int) -> tuple[str, ...]:
     """The first-person camera and ``count`` of ``cameras`` for demo ``index``: the first one
     round-robin (``cameras[index % len(cameras)]``), the others drawn without repeats from the
-    rest by a generator seeded with ``index``, so that over a dataset every two cameras meet in
-    some demo (with a fixed stride, cameras of different residues never would).
+    rest by a generator seeded with ``index``, so that over a dataset cameras of all yaws and
+    distances meet as anchor and positive (with a fixed stride, cameras of different residues
+    would never meet).
 
     Examples:
         >>> demo_cameras(["a", "b", "c", "d"], 1, 1)

@@ -64,6 +64,22 @@ def test_dataset_jobs_cover_the_splits():
         dataset_jobs("huge")
 
 
+def test_more_third_person_views_per_demo_keep_the_seeds_and_the_round_robin():
+    """``third_person_views=k``: each demo seen by the first-person camera and k distinct seen
+    (unseen for test_unseen) cameras, the first of them the one-view dataset's; seeds, names
+    and order as with one view, so the same episodes are filmed from more cameras."""
+    one = dataset_jobs(DatasetPreset(6, 2, 2, 1, 2, train_play=2))
+    three = dataset_jobs(DatasetPreset(6, 2, 2, 1, 2, train_play=2, third_person_views=3))
+    assert [(j.split, j.name, j.seed) for j in one] == [(j.split, j.name, j.seed) for j in three]
+    for a, b in zip(one, three, strict=True):
+        assert b.cameras[:2] == a.cameras and len(set(b.cameras)) == 4
+        pool = envs.UNSEEN_CAMERAS if b.split == "test_unseen" else envs.SEEN_CAMERAS
+        assert set(b.cameras[1:]) <= set(pool)
+    for bad in (0, len(envs.SEEN_CAMERAS) + 1):
+        with pytest.raises(ValueError, match="third_person_views must be in 1..12"):
+            DatasetPreset(1, 0, 0, 0, 0, third_person_views=bad)
+
+
 def _read_all(root):
     out = {}
     for dirpath, _, files in os.walk(root):

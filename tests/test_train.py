@@ -439,3 +439,35 @@ def test_distributed_replicas_stay_equal(dataset, tmp_path):
     assert last["world_size"] == 2 and last["step"] == 3 and len(last["rng"]) == 2
     for key, value in r0["state_dict"].items():
         assert torch.equal(value, last["state_dict"][key]), key
+
+
+def test_init_from_starts_the_net_from_a_checkpoints_weights(dataset, trained, tmp_path):
+    from atnet_rl.train import EmbeddingTrainer
+
+    result, _, _ = trained
+    start = read_checkpoint(result.best_checkpoint)
+    start["demo_seeds"] = [*start["demo_seeds"], 999]  # as if it had seen another demo too
+    path = tmp_path / "start.pt"
+    torch_save(start, path)
+    trainer = EmbeddingTrainer(tiny_config(dataset, tmp_path, f"train.init_from={path}"))
+    for name, value in trainer.net.state_dict().items():
+        assert torch.equal(value, start["state_dict"][name]), name
+    fresh = EmbeddingTrainer(tiny_config(dataset, tmp_path / "fresh"))
+    assert not all(torch.equal(v, start["state_dict"][k])
+                   for k, v in fresh.net.state_dict().items())
+    assert trainer.record["demo_seeds"] == sorted({*fresh.record["demo_seeds"], 999})
+    assert trainer.record["cameras"] == fresh.record["cameras"]
+    tuned = train_embedding(tiny_config(dataset, tmp_path, f"train.init_from={path}",
+                                        "run.name=tuned"))
+    assert 999 in read_checkpoint(tuned.best_checkpoint)["demo_seeds"]
+
+
+def test_init_from_another_net_or_no_file_is_refused(dataset, trained, tmp_path):
+    from atnet_rl.train import EmbeddingTrainer
+
+    result, _, _ = trained
+    with pytest.raises(ValueError, match=r"train.init_from=.* holds another net.*embedding_dim"):
+        EmbeddingTrainer(tiny_config(dataset, tmp_path, f"train.init_from={result.best_checkpoint}",
+                                     "embedding.embedding_dim=16"))
+    with pytest.raises(FileNotFoundError, match="train.init_from=.*nope.pt does not exist"):
+        EmbeddingTrainer(tiny_config(dataset, tmp_path, f"train.init_from={tmp_path}/nope.pt"))
