@@ -5,7 +5,10 @@
 
 For each checkpoint: alignment error on the seen (eval.seen_split) and unseen
 (eval.unseen_split) cameras, classification error per attribute and mean (eval.attributes;
-`fullness` is not scored), Kendall's tau, trainable parameters, training iterations. Writes
+`fullness` is not scored), Kendall's tau, trainable parameters, training iterations, and the
+alignment error between the third-person views of seen demos filmed by several (a dataset
+recorded with ``third_person_views=3``: an expert filmed from another angle and distance than
+the agent's camera needs that one). Writes
 <evaluate.out>/table.md and table.json (laid out like the paper's Tables I-III) and, per
 checkpoint, <name>_attention.png (Fig. 4, AT-Net only) and <name>_alignment.png.
 Keys: recipes/configs/embedding/evaluate.yaml (and the data / eval blocks of base.yaml).
@@ -19,6 +22,7 @@ from pathlib import Path
 from atnet_rl.config import parse_cli, run_cli
 from atnet_rl.distributed import resolve_device
 from atnet_rl.evaluation import evaluate_checkpoints, evaluation_options, markdown_table
+from atnet_rl.evaluation.tables import percent
 from atnet_rl.train import load_embedding_config
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
@@ -36,6 +40,12 @@ def main(argv: list[str]) -> list[dict]:
         **evaluation_options(cfg, device),
     )
     print(markdown_table(rows))
+    for row in rows:  # the expert filmed from another camera than the agent's needs this one
+        across = row["alignment_error_across_views"]
+        print(f"{row['network']}: alignment error between third-person views of "
+              f"{cfg.eval.seen_split}: "
+              + (percent(across) if across is not None else "n/a (its demos have one "
+                 "third-person view each; record them with third_person_views=3)"))
     print(f"tables and figures in {cfg.evaluate.out}")
     return rows
 

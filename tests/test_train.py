@@ -351,6 +351,33 @@ def test_evaluation_writes_tables_and_figures(dataset, trained, tmp_path):
     for name in ("atnet_attention.png", "atnet_alignment.png", "alignment_by_phase.png"):
         assert (out / name).stat().st_size > 0
     assert len(row["alignment_error_by_phase_seen"]) == 10
+    assert row["alignment_error_across_views"] is None  # one third-person view per demo
+
+
+def test_alignment_across_third_person_views_leaves_the_first_person_one_out(tmp_path):
+    from atnet_rl.evaluation.checkpoints import evaluate_checkpoint, third_person_views
+
+    rng = np.random.default_rng(0)
+    cameras = ["first_person", "third_person_0", "third_person_7"]
+    for i in range(2):
+        first = rng.integers(0, 256, (FRAMES, SIZE, SIZE, 3), dtype=np.uint8)
+        third = rng.integers(0, 256, (FRAMES, SIZE, SIZE, 3), dtype=np.uint8)
+        # both third-person views show the same frames: across them every moment is found
+        write_demo(tmp_path / "test" / f"demo{i}", [first, third, third.copy()],
+                   [{"contact": 0}] * FRAMES, {"cameras": cameras})
+    write_demo(tmp_path / "test" / "two_views", [first, third], [{"contact": 0}] * FRAMES,
+               {"cameras": cameras[:2]})
+    data = MultiViewVideos(tmp_path, "test", image_size=SIZE)
+    net = ATNet(backbone="small", image_size=SIZE).eval()
+    embeddings = embed_split(net, tmp_path, "test")
+    chosen = third_person_views(data, embeddings)
+    assert len(chosen) == 2 and all(len(views) == 2 for views in chosen)
+    assert all(torch.equal(a, b) for a, b in chosen)
+    net.save(tmp_path / "net.pt")
+    row = evaluate_checkpoint(tmp_path / "net.pt", tmp_path, unseen_split=None,
+                              classification=False)
+    assert row["alignment_error_across_views"] == 0.0
+    assert row["alignment_error_seen"] > 0.0  # the first-person view is another picture
 
 
 def test_evaluation_of_unlabelled_data_refuses_classification(tmp_path):

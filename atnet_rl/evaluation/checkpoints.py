@@ -107,6 +107,21 @@ def _checkpoint_name(checkpoint: Mapping[str, Any], path: Path) -> str:
 
 
 
+def third_person_views(data: MultiViewVideos, embeddings: Sequence[Sequence[torch.Tensor]]
+                       ) -> list[list[torch.Tensor]]:
+    """Of each sequence with at least two third-person views (its ``meta.json`` ``cameras``:
+    every one but ``first_person``), those views' embeddings: the pairs that tell how well the
+    embedding finds a moment across third-person angles and distances, as an expert filmed
+    from another camera than the agent's needs."""
+    chosen = []
+    for index, views in enumerate(embeddings):
+        cameras = data.meta(index).get("cameras") or []
+        third = [v for v, camera in zip(views, cameras, strict=False) if camera != "first_person"]
+        if len(third) >= 2:
+            chosen.append(third)
+    return chosen
+
+
 def evaluate_checkpoint(
     checkpoint: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -146,6 +161,8 @@ def evaluate_checkpoint(
         ``{"network", "architecture", "checkpoint", "iterations", "parameters",
         "alignment_error_seen", "alignment_error_by_phase_seen" (ten phases of the task, see
         :func:`~atnet_rl.metrics.alignment_error_by_phase`), "alignment_error_unseen",
+        "alignment_error_across_views" (between the third-person views of the seen split's
+        demos that have two or more, :func:`third_person_views`),
         "classification_error",
         "classification_error_per_attribute", "kendall_tau_seen", "figures"}``; errors are
         fractions (0.043 is 4.3%); absent values are None.
@@ -176,11 +193,15 @@ def evaluate_checkpoint(
         "alignment_error_seen": alignment_error(seen_embeddings),
         "alignment_error_by_phase_seen": alignment_error_by_phase(seen_embeddings).tolist(),
         "alignment_error_unseen": None,
+        "alignment_error_across_views": None,
         "classification_error": None,
         "classification_error_per_attribute": None,
         "kendall_tau_seen": kendall_tau(seen_embeddings),
         "figures": {},
     }
+    across = third_person_views(seen, seen_embeddings)
+    if across:
+        row["alignment_error_across_views"] = alignment_error(across)
     unseen_embeddings = embed_dataset(net, unseen, batch_size, device) if unseen else None
     if unseen_embeddings is not None:
         row["alignment_error_unseen"] = alignment_error(unseen_embeddings)
