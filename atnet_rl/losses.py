@@ -89,11 +89,41 @@ def npairs_loss(anchor: Tensor, positive: Tensor, labels: Tensor | None = None,
     return cross_entropy + 0.25 * reg_lambda * regulariser
 
 
+def view_gap(anchor: Tensor, positive: Tensor, labels: Tensor | None = None) -> Tensor:
+    """How far one moment seen from two views lies, relative to other moments:
+    ``mean_i ||a_i - p_i||² / mean_{labels differ} ||a_i - p_j||²`` (0: the views coincide;
+    about 1: the other view is as far as another moment).
+
+    The N-pair loss ranks the same moment's other view above other moments by inner product,
+    and stops pushing once it is ranked first; a reward that compares an agent's frame with an
+    expert filmed from another camera pays the Euclidean distance between them, which this term
+    (``loss.view_gap`` of the embedding trainer) keeps small.
+
+    Examples:
+        >>> a = torch.tensor([[0.0, 0.0], [2.0, 0.0]])
+        >>> round(view_gap(a, a + torch.tensor([1.0, 0.0])).item(), 4)  # 1 / mean(9, 1)
+        0.2
+    """
+    differ = torch.ones(len(anchor), len(anchor), dtype=torch.bool, device=anchor.device)
+    if labels is None:
+        differ.fill_diagonal_(False)
+    else:
+        labels = _check_labels(labels, anchor.shape[0], "labels").to(anchor.device)
+        differ = labels[:, None] != labels[None, :]
+    if not differ.any():
+        raise ValueError("view_gap needs pairs of at least two labels")
+    same = (anchor - positive).pow(2).sum(dim=1).mean()
+    other = (anchor[:, None, :] - positive[None, :, :]).pow(2).sum(dim=-1)[differ].mean()
+    return same / other
+
+
 def time_contrastive_loss(model: torch.nn.Module, batch: dict[str, Tensor],
                           reg_lambda: float = 0.002,
-                          device: torch.device | str | None = None) -> Tensor:
+                          device: torch.device | str | None = None,
+                          view_gap_weight: float = 0.0) -> Tensor:
     """The N-pair loss of one :class:`~atnet_rl.data.TimeContrastiveSampler` batch (``anchor``,
-    ``positive``, ``labels``) under ``model``.
+    ``positive``, ``labels``) under ``model``, plus ``view_gap_weight`` times its
+    :func:`view_gap`.
 
     Anchors and positives go through the net as one batch of 2N images: one set of batch-norm
     statistics, as the TCN reference's 32-image batches.
@@ -103,7 +133,10 @@ def time_contrastive_loss(model: torch.nn.Module, batch: dict[str, Tensor],
     embeddings = model(torch.cat([anchor, positive]))
     n = len(anchor)
     labels = batch["labels"].to(embeddings.device)
-    return npairs_loss(embeddings[:n], embeddings[n:], labels, reg_lambda)
+    loss = npairs_loss(embeddings[:n], embeddings[n:], labels, reg_lambda)
+    if view_gap_weight:
+        loss = loss + view_gap_weight * view_gap(embeddings[:n], embeddings[n:], labels)
+    return loss
 
 
 def _semihard_triplet(embeddings: Tensor, positive_mask: Tensor, negative_mask: Tensor,

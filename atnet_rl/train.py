@@ -205,7 +205,8 @@ class EmbeddingTrainer:
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The training loss of one sampler batch (``anchor``, ``positive``, ``labels``):
         :func:`atnet_rl.losses.time_contrastive_loss`."""
-        return time_contrastive_loss(self.model, batch, self.cfg.loss.reg_lambda, self.device)
+        return time_contrastive_loss(self.model, batch, self.cfg.loss.reg_lambda, self.device,
+                                     self.cfg.loss.view_gap)
 
     # -- resume --------------------------------------------------------------------------------
 

@@ -66,6 +66,7 @@ class NetConfig:
 @dataclass
 class LossConfig:
     reg_lambda: float = MISSING
+    view_gap: float = MISSING
 
 
 @dataclass

@@ -203,3 +203,42 @@ def test_single_view_timesteps_select_the_frames():
 def test_single_view_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
         single_view_tcn_loss(**kwargs)
+
+
+def test_view_gap_on_a_constructed_case():
+    from atnet_rl.losses import view_gap
+
+    anchor = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+    positive = anchor + torch.tensor([0.0, 1.0])
+    # same moment: 1 each; other moments (a_i - p_j): 10, 25, 10, 34, 9, 18 -> mean 106 / 6
+    assert view_gap(anchor, positive).item() == pytest.approx(6 / 106)
+    assert view_gap(anchor, anchor).item() == 0.0
+    labels = torch.tensor([0, 0, 1])  # pairs 0 and 1 share a moment: only 4 pairs differ
+    assert view_gap(anchor, positive, labels).item() == pytest.approx(4 / (25 + 34 + 9 + 18))
+    with pytest.raises(ValueError, match="at least two labels"):
+        view_gap(anchor, positive, torch.zeros(3, dtype=torch.long))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.1, 10.0), st.floats(-5.0, 5.0))
+def test_view_gap_ignores_scale_and_shift(seed, scale, shift):
+    from atnet_rl.losses import view_gap
+
+    g = torch.Generator().manual_seed(seed)
+    anchor, positive = torch.randn(6, 4, generator=g), torch.randn(6, 4, generator=g)
+    assume(view_gap(anchor, positive).item() > 1e-3)
+    moved = view_gap(scale * anchor + shift, scale * positive + shift)
+    assert moved.item() == pytest.approx(view_gap(anchor, positive).item(), rel=1e-4)
+
+
+def test_time_contrastive_loss_adds_the_weighted_view_gap():
+    from atnet_rl.losses import time_contrastive_loss, view_gap
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(12, 5))
+    batch = {"anchor": torch.randn(4, 3, 2, 2), "positive": torch.randn(4, 3, 2, 2),
+             "labels": torch.arange(4)}
+    plain = time_contrastive_loss(model, batch)
+    pulled = time_contrastive_loss(model, batch, view_gap_weight=0.5)
+    a, p = model(batch["anchor"]), model(batch["positive"])
+    assert (pulled - plain).item() == pytest.approx(0.5 * view_gap(a, p).item(), rel=1e-5)

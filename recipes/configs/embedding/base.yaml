@@ -48,6 +48,8 @@ embedding:                  # the net; the keys are the ATNet / TCN constructor'
 
 loss:
   reg_lambda: 0.002         # N-pair loss embedding-norm regulariser (TCN reference)
+  view_gap: 0.0             # ours, beyond the paper: weight of atnet_rl.losses.view_gap, the distance between
+                            # two views of one moment over that between moments (0: the N-pair loss alone)
 
 optim:
   lr: 1.0e-3                # Adam learning rate; 1e-3 for the small backbone from scratch (ours),
