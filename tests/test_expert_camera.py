@@ -143,3 +143,47 @@ def test_bench_reward_across_views_end_to_end(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench_reward.main(["--checkpoint", str(checkpoint), "--expert-camera", "nowhere"])
     assert "--expert-camera 'nowhere' is not a camera" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("overrides", "multi"), [
+    ([], False),
+    (["expert.camera=third_person_0"], False),  # the policy camera itself
+    (["expert.camera=third_person_7"], True),
+    (["expert.camera=unseen_4", "embedding.shipped=one_view"], False),
+    (["embedding.shipped=multi_view"], True),
+    (["expert.video=mine.mp4", "env.layout=random"], True),
+])
+def test_an_expert_filmed_elsewhere_starts_from_the_multi_view_embeddings(overrides, multi):
+    from atnet_rl.agents.stages import embedding_source, ensemble_sources
+    from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
+
+    cfg = load_config(CONFIG, overrides, schema=DDPGConfig)
+    assert embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi)
+    assert ensemble_sources(cfg) == shipped_ensemble(multi)
+
+
+def test_the_multi_view_embeddings_fit_the_default_env():
+    import envs
+    from atnet_rl.agents.stages import embedding_source, ensemble_sources
+    from atnet_rl.assets import shipped_checkpoint
+    from atnet_rl.nets import load_embedding_net
+    from atnet_rl.nets.checkpoint import read_checkpoint
+
+    cfg = load_config(CONFIG, ["expert.camera=unseen_1"], schema=DDPGConfig)
+    check_inputs(cfg, ["atnet"])  # image size, policy camera and drawing of all three
+    paths = [embedding_source(cfg, "atnet"), *ensemble_sources(cfg)]
+    one_view = read_checkpoint(shipped_checkpoint("atnet"))
+    for path in paths:
+        assert "_mv3" in path.name and path.stat().st_size < 8 * 2**20
+        checkpoint = read_checkpoint(path)
+        assert load_embedding_net(checkpoint).image_size == 64
+        assert set(envs.SEEN_CAMERAS) <= set(checkpoint["cameras"])
+        assert cfg.expert.seed not in set(checkpoint["demo_seeds"])
+    # fine-tuned from the one-view one: it keeps the seeds of the demos that one saw
+    assert set(one_view["demo_seeds"]) <= set(read_checkpoint(paths[0])["demo_seeds"])
+
+
+def test_an_unknown_shipped_set_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"embedding.shipped must be one of \['auto', "
+                                          r"'one_view', 'multi_view'\], got 'both'"):
+        check_inputs(config(tmp_path, "embedding.shipped=both"), ["atnet"])

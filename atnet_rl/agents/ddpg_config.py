@@ -92,6 +92,7 @@ class EmbeddingConfig:
     paper_preset: bool = MISSING
     pretrained: str | None = MISSING
     overrides: list[str] = MISSING
+    shipped: str = MISSING
 
 
 @dataclass

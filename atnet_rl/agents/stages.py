@@ -100,6 +100,9 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
     check_expert_camera(cfg)
+    if cfg.embedding.shipped not in SHIPPED_SETS:
+        raise ConfigError(f"embedding.shipped must be one of {list(SHIPPED_SETS)}, got "
+                          f"{cfg.embedding.shipped!r}")
     if cfg.expert.video is not None:
         try:
             expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
@@ -156,7 +159,18 @@ def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
     given = cfg.embedding.checkpoints[architecture]
     if given is not None:
         return Path(given)
-    return None if cfg.embedding.train else shipped_checkpoint(architecture)
+    return None if cfg.embedding.train else shipped_checkpoint(architecture, multi_view(cfg))
+
+
+SHIPPED_SETS = ("auto", "one_view", "multi_view")  # embedding.shipped
+
+
+def multi_view(cfg: DictConfig) -> bool:
+    """Whether the run starts from the shipped multi-view embeddings (``embedding.shipped``):
+    ``auto`` takes them when the expert is filmed from another camera than the agent's."""
+    if cfg.embedding.shipped != "auto":
+        return cfg.embedding.shipped == "multi_view"
+    return cfg.expert.video is not None or expert_camera(cfg) != cfg.env.policy_camera
 
 
 def ensure_demos(cfg: DictConfig) -> Path:
@@ -316,9 +330,9 @@ def ensemble_sources(cfg: DictConfig) -> list[Path]:
         return [Path(p) for p in cfg.reward.ensemble]
     shipped = (cfg.reward.source == "embedding" and not cfg.compare
                and cfg.embedding.architecture == "atnet"
-               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet")
+               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi_view(cfg))
                and not list(cfg.reward.cameras) and cfg.refresh.every_frames is None)
-    return shipped_ensemble() if shipped else []
+    return shipped_ensemble(multi_view(cfg)) if shipped else []
 
 
 def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> None:

@@ -16,6 +16,8 @@ Examples:
     True
     >>> [path.name for path in shipped_ensemble()]
     ['atnet_pour_64px_outcomes.pt', 'atnet_pour_64px_agents_r2.pt']
+    >>> shipped_checkpoint("atnet", multi_view=True).name
+    'atnet_pour_64px_mv3.pt'
 """
 
 from __future__ import annotations
@@ -28,6 +30,14 @@ from atnet_rl.nets.checkpoint import read_checkpoint
 
 SHIPPED = {"atnet": "atnet_pour_64px.pt"}
 SHIPPED_ENSEMBLE = ("atnet_pour_64px_outcomes.pt", "atnet_pour_64px_agents_r2.pt")
+# Each of them fine-tuned from its own weights on the same episodes seen by three third-person
+# cameras each (``third_person_views=3``): for an expert filmed from another camera than the
+# agent's, whose distance to the agent's frames the one-view training leaves large.
+MULTI_VIEW = {
+    "atnet_pour_64px.pt": "atnet_pour_64px_mv3.pt",
+    "atnet_pour_64px_outcomes.pt": "atnet_pour_64px_outcomes_mv3.pt",
+    "atnet_pour_64px_agents_r2.pt": "atnet_pour_64px_agents_r2_mv3.pt",
+}
 FOLDER = Path(__file__).parent
 
 # What a shipped file keeps of a trainer's checkpoint (atnet_rl.train); the rest (optimizer,
@@ -36,15 +46,19 @@ KEPT_KEYS = ("architecture", "config", "state_dict", "cameras", "demo_seeds", "r
              "train_config", "name", "step", "best_val_error", "best_step", "history")
 
 
-def shipped_checkpoint(architecture: str) -> Path | None:
-    """The shipped checkpoint of ``architecture`` (``"atnet"``, ``"tcn"``), None if none ships."""
+def shipped_checkpoint(architecture: str, multi_view: bool = False) -> Path | None:
+    """The shipped checkpoint of ``architecture`` (``"atnet"``, ``"tcn"``), None if none ships;
+    ``multi_view``: its fine-tuned version (``MULTI_VIEW``)."""
     name = SHIPPED.get(architecture)
-    return FOLDER / name if name is not None else None
+    if name is None:
+        return None
+    return FOLDER / (MULTI_VIEW[name] if multi_view else name)
 
 
-def shipped_ensemble() -> list[Path]:
-    """The shipped reward-ensemble members, in ``reward.ensemble`` order."""
-    return [FOLDER / name for name in SHIPPED_ENSEMBLE]
+def shipped_ensemble(multi_view: bool = False) -> list[Path]:
+    """The shipped reward-ensemble members, in ``reward.ensemble`` order; ``multi_view``: their
+    fine-tuned versions."""
+    return [FOLDER / (MULTI_VIEW[name] if multi_view else name) for name in SHIPPED_ENSEMBLE]
 
 
 def ship(source: str | Path, architecture: str, target: str | Path | None = None) -> Path:

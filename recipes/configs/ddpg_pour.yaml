@@ -70,6 +70,11 @@ embedding:
   paper_preset: false       # true: the embedding trainer's preset=paper (Inception-v3 at 299 px)
   pretrained: null          # local backbone weights file (e.g. ImageNet Inception-v3); never downloaded
   overrides: []             # extra key=value overrides for the embedding trainer's config
+  shipped: auto             # which shipped embeddings (the run's and the reward ensemble's) a run without
+                            # embedding.checkpoints starts from: one_view (trained on demos seen by one
+                            # third-person camera each) | multi_view (those fine-tuned on the same episodes
+                            # seen by three) | auto: multi_view when the expert is filmed from another camera
+                            # than the agent's (expert.camera, or your expert.video), one_view otherwise
 
 expert:
   video: null               # your own expert video (file or demo dir); null: record one. A demo dir whose
