@@ -62,8 +62,19 @@ PRESETS_KEY = "presets"
 EXTENDS_KEY = "extends"
 
 
-class ConfigError(ValueError):
+class InputError(ValueError):
+    """An input the user gave (a key's value, a file or directory they named) that cannot be
+    used; the message names the key or the file. A recipe's command line (:func:`run_cli`) ends
+    with it as one line, not a traceback."""
+
+
+class ConfigError(InputError):
     """A config file or override that cannot be applied; the message names the key."""
+
+
+class MissingFileError(InputError, FileNotFoundError):
+    """A file the user named (or one a run directory names) does not exist; the message names the
+    key or the file. A :class:`FileNotFoundError` too, for callers that catch that."""
 
 
 def leaf_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
@@ -337,9 +348,10 @@ def parse_cli(argv: Sequence[str]) -> tuple[str | None, list[str], list[str]]:
 def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str], doc: str | None,
             config: str | os.PathLike) -> None:
     """A recipe's command line: ``main(argv)``, except that ``-h`` / ``--help`` prints ``doc``
-    (the recipe's docstring) and where its keys are documented, and that a :class:`ConfigError`
-    (a key, value or input that cannot work) ends the process with its message and exit status
-    2, as argparse does, instead of a traceback."""
+    (the recipe's docstring) and where its keys are documented, and that an :class:`InputError`
+    (a key, value, file or run directory that cannot work: :class:`ConfigError` and the others)
+    ends the process with its message on one line and exit status 2, as argparse does, instead
+    of a traceback."""
     argv = list(argv)
     if any(arg in ("-h", "--help") for arg in argv):
         print(inspect.cleandoc(doc or ""))
@@ -347,8 +359,9 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str], doc: str | No
         return
     try:
         main(argv)
-    except ConfigError as err:
-        print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
+    except InputError as err:
+        message = " ".join(str(err).split())  # one line, whatever the message holds
+        print(f"{Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

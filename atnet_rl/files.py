@@ -4,9 +4,13 @@ Every writer here puts the data into a temp file in the destination's folder and
 over the destination with :func:`os.replace`, which is one step on POSIX and Windows when both
 names are on the same file system (hence the temp file beside the destination, not in ``/tmp``).
 A writer that fails or is killed leaves the old file as it was; the temp file is removed on an
-exception. Missing parent folders are made. The temp file keeps the destination's extension
-(``.report.x1y2.tmp.png``), so writers that pick a format from the name (matplotlib, OpenCV)
-work on it.
+exception, and one a kill left behind by :func:`remove_temp_files` (the next start of the run).
+The temp file is flushed to the disk (``fsync``) before the rename and the folder after it, so
+that after a power cut the destination is the old file or the whole new one. Missing parent
+folders are made. The file is created with the mode the user's umask gives (``mkstemp`` alone
+gives 0600, unreadable to the group of a shared run directory). The temp file keeps the
+destination's extension (``.report.x1y2.tmp.png``), so writers that pick a format from the name
+(matplotlib, OpenCV) work on it.
 
 Examples:
     >>> import os, tempfile
@@ -33,7 +37,46 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["atomic_open", "atomic_path", "torch_save", "write_bytes", "write_json", "write_text"]
+__all__ = [
+    "atomic_open", "atomic_path", "fsync_path", "fsync_tree", "remove_temp_files", "torch_save",
+    "write_bytes", "write_json", "write_text",
+]  # fmt: skip
+
+TEMP_MARK = ".tmp"  # in every temp file's name: .<stem>.<random>.tmp<suffix>
+# Read once, at import: os.umask both reads and sets it, and a thread creating a file between the
+# two calls would get mode 0666.
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+FILE_MODE = 0o666 & ~_UMASK  # what open() would give a new file
+
+
+def fsync_path(path: str | os.PathLike) -> None:
+    """Flushes a file's bytes, or a folder's entries (a rename or a new file in it), to the disk."""
+    if os.name == "nt" and os.path.isdir(path):
+        return  # Windows opens no folder for fsync (and its renames need none)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(root: str | os.PathLike) -> None:
+    """Flushes every file and folder under ``root`` (and ``root``) to the disk: a directory of
+    data (a replay buffer's dump) that a rename is about to publish."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            fsync_path(os.path.join(folder, name))
+        fsync_path(folder)
+
+
+def remove_temp_files(folder: str | os.PathLike) -> list[Path]:
+    """Removes the temp files that writers of this module killed mid-write left in ``folder``
+    (not below it); returns them. Call it only where no writer is at work (a run's start)."""
+    left = [p for p in Path(folder).glob(f".*{TEMP_MARK}*") if p.is_file()]
+    for path in left:
+        path.unlink(missing_ok=True)
+    return left
 
 
 @contextmanager
@@ -42,17 +85,21 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     file replaces ``path``. For writers that take a file name (``savefig``, ``cv2.VideoWriter``).
 
     The temp file exists (empty) when the block starts. On an exception it is removed and
-    ``path`` is left as it was.
+    ``path`` is left as it was. The new file is on the disk when the block returns (file and
+    folder flushed).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
-                                suffix=f".tmp{path.suffix}")
+                                suffix=f"{TEMP_MARK}{path.suffix}")
+    os.fchmod(fd, FILE_MODE)
     os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
+        fsync_path(tmp)  # by name: the writer may have closed it, or written it by name
         os.replace(tmp, path)
+        fsync_path(path.parent)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -1,6 +1,9 @@
 """atnet_rl.files: every writer replaces the whole file or leaves the old one."""
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -8,6 +11,7 @@ import torch
 from atnet_rl.files import (
     atomic_open,
     atomic_path,
+    remove_temp_files,
     torch_save,
     write_bytes,
     write_json,
@@ -51,3 +55,29 @@ def test_atomic_open_refuses_append(tmp_path):
         with atomic_open(tmp_path / "x", "a"):
             pass
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_files_get_the_mode_the_users_umask_gives(tmp_path, umask):
+    """As open() would make them (mkstemp alone gives 0600, unreadable to a shared run's group)."""
+    code = ("import sys; from atnet_rl.files import torch_save, write_text; "
+            "write_text(sys.argv[1] + '/a.txt', 'x'); torch_save({}, sys.argv[1] + '/b.pt'); "
+            "open(sys.argv[1] + '/plain', 'w').close()")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True,
+                   preexec_fn=lambda: os.umask(umask))
+    modes = {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()}
+    assert modes == {"a.txt": 0o666 & ~umask, "b.pt": 0o666 & ~umask, "plain": 0o666 & ~umask}
+
+
+def test_a_write_killed_midway_leaves_a_temp_file_the_next_start_removes(tmp_path):
+    write_text(tmp_path / "eval.json", "old\n")
+    code = ("import os, sys; from atnet_rl.files import atomic_open\n"
+            "with atomic_open(sys.argv[1] + '/eval.json') as f:\n"
+            "    f.write('half'); f.flush(); os._exit(9)")
+    killed = subprocess.run([sys.executable, "-c", code, str(tmp_path)])
+    assert killed.returncode == 9
+    left = [p for p in tmp_path.iterdir() if p.name != "eval.json"]
+    assert len(left) == 1 and (tmp_path / "eval.json").read_text() == "old\n"
+    (tmp_path / ".hidden_config").write_text("not a temp file")
+    assert remove_temp_files(tmp_path) == left
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".hidden_config", "eval.json"]

@@ -32,13 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
+from atnet_rl.config import InputError
 from atnet_rl.data import demo_exists, read_video, write_demo
 from atnet_rl.data.video_decode import CropMode, VideoTiming, decode_video
 
 EXPERT_VIEW_FILE = "view0.mp4"
 
 
-class ExpertVideoError(ValueError):
+class ExpertVideoError(InputError):
     """The expert video is missing, unreadable or unusable; the message names the file."""
 
 

@@ -21,7 +21,7 @@ from atnet_rl.agents.factories import make_cluster
 from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError
+from atnet_rl.config import ConfigError, InputError
 from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import (
     EmbeddingNet,
@@ -36,7 +36,7 @@ ARCHITECTURES = ("atnet", "tcn")  # the config's names (atnet_rl.nets.architectu
 LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
-class EmbeddingMismatchError(ValueError):
+class EmbeddingMismatchError(InputError):
     """The embedding checkpoint holds another architecture than the one asked for, or was trained
     on other cameras than the env's."""
 

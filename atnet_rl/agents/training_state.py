@@ -1,7 +1,8 @@
 """The agent's checkpoint: everything a killed DDPG run needs to continue where it stopped.
 
 One file, written atomically (:func:`atnet_rl.files.torch_save`: temp file + rename), read with
-``torch.load(weights_only=True)``. :class:`atnet_rl.agents.TrainingCheckpoint` puts into it the
+``torch.load(weights_only=True)`` (:func:`atnet_rl.nets.checkpoint.load_weights`).
+:class:`atnet_rl.agents.TrainingCheckpoint` puts into it the
 learner (actor, critic, both target networks, both optimisers), the exploration noise's annealing
 state, the best actor so far, the counters and histories, torch's RNG state and the name of the
 replay buffer's directory (storage, priorities and the CER queue: a few hundred bytes per
@@ -19,9 +20,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from atnet_rl.files import torch_save
+from atnet_rl.nets.checkpoint import CheckpointError, load_weights
 
 FORMAT_VERSION = 2  # 2: learner/progress/best_actor parts, the replay queue
 
@@ -38,13 +38,15 @@ def load_training_state(path: str | os.PathLike) -> dict[str, Any]:
     """Reads a checkpoint written by :func:`save_training_state`.
 
     Raises:
-        ValueError: the file is not such a checkpoint (another format version or no version).
+        MissingFileError: ``path`` does not exist.
+        CheckpointError: the file is not such a checkpoint (unreadable, another format version
+            or no version).
     """
     path = Path(path)
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = load_weights(path, "ddpg_pour agent checkpoint")
     version = state.get("format_version") if isinstance(state, dict) else None
     if version != FORMAT_VERSION:
-        raise ValueError(
+        raise CheckpointError(
             f"{path} is not a ddpg_pour agent checkpoint of format {FORMAT_VERSION} "
             f"(found format_version={version!r})"
         )

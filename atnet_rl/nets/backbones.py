@@ -35,6 +35,9 @@ import torch
 import torchvision
 from torch import nn
 
+from atnet_rl.config import MissingFileError
+from atnet_rl.nets.checkpoint import load_weights
+
 BACKBONES = ("small", "inception_v3", "resnet18")
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -96,11 +99,11 @@ def _load_pretrained(model: nn.Module, path: str | os.PathLike, kept: tuple[str,
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"pretrained weights file {path} does not exist (expected a local torchvision state "
             f"dict of {type(model).__name__}; weights are never downloaded)"
         )
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = load_weights(path, "pretrained weights file")
     if not isinstance(state, Mapping) or not all(
         isinstance(value, torch.Tensor) for value in state.values()
     ):

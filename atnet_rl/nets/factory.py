@@ -15,6 +15,7 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
+from atnet_rl.config import InputError
 from atnet_rl.nets.atnet import ATNet
 from atnet_rl.nets.base import EmbeddingNet
 from atnet_rl.nets.checkpoint import read_checkpoint
@@ -27,7 +28,7 @@ ARCHITECTURES: dict[str, type[EmbeddingNet]] = {cls.architecture: cls for cls in
 ONLY_KEYS = {"ATNet": ("levels", "normalization", "extended", "width"), "TCN": ("bn_momentum",)}
 
 
-class ImageSizeError(ValueError):
+class ImageSizeError(InputError):
     """Images of another size than the embedding net was built for."""
 
 
