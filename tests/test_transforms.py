@@ -509,18 +509,37 @@ def test_worst_case_normalizes_each_member_by_its_own_expert_step():
     torch.testing.assert_close(reward, torch.tensor([[-1.0]]))
 
 
+def worst_case_reference(x: np.ndarray, experts: np.ndarray, t: int, window: int,
+                         scale: float) -> np.ndarray:
+    """The worst case written out in numpy, apart from the transform's code: for each member k,
+    -scale * min over |o| <= window of ||x_k - expert_k[t + o]|| divided by expert_k's mean step
+    length (a step past the trajectory's end is its last one, and so is t + o past it); then the
+    least over the members."""
+    rewards = []
+    for member, expert in zip(x, experts, strict=True):
+        end = len(expert) - 1
+        frames = [expert[min(max(min(t, end) + o, 0), end)] for o in range(-window, window + 1)]
+        distance = np.min([np.linalg.norm(member - f, axis=-1) for f in frames], axis=0)
+        step = np.linalg.norm(np.diff(expert, axis=0), axis=-1).mean()
+        rewards.append(-scale * distance / step)
+    return np.min(rewards, axis=0)
+
+
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 6), st.integers(0, 2), st.integers(0, 2**31 - 1))
-def test_worst_case_is_at_most_every_member_and_equals_one(t, window, seed):
+@given(st.integers(0, 6), st.integers(0, 2), st.floats(0.05, 3.0), st.integers(0, 2**31 - 1))
+def test_worst_case_is_the_least_member_reward_of_an_independent_formula(t, window, scale, seed):
     generator = torch.Generator().manual_seed(seed)
-    members = [ExpertAlignmentReward(torch.randn(5, 3, generator=generator), in_key=key,
-                                     window=window, normalize=True) for key in "abc"]
-    td = TensorDict({**{key: torch.randn(2, 3, generator=generator) for key in "abc"},
+    experts = torch.randn(3, 5, 3, generator=generator)
+    x = torch.randn(3, 2, 3, generator=generator)
+    members = [ExpertAlignmentReward(expert, in_key=key, window=window, normalize=True,
+                                     scale=scale) for key, expert in zip("abc", experts)]
+    td = TensorDict({**{key: x[k] for k, key in enumerate("abc")},
                      "step_count": torch.full((2, 1), t)}, batch_size=[2])
     worst = WorstCaseReward(members)._call(td.clone())["reward"]
-    each = torch.stack([m.score(td[m.in_key], td["step_count"]) for m in members])
-    assert (worst <= each).all()
-    assert ((worst == each).any(0)).all()
+    expected = worst_case_reference(x.double().numpy(), experts.double().numpy(), t, window,
+                                    scale)
+    np.testing.assert_allclose(worst.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-6)
+    assert (expected < 0).all()  # a reward is a cost: the sign is checked, not only the order
 
 
 def test_worst_case_relabels_replay_samples_and_declares_the_reward():
