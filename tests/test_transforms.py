@@ -532,7 +532,8 @@ def test_worst_case_is_the_least_member_reward_of_an_independent_formula(t, wind
     experts = torch.randn(3, 5, 3, generator=generator)
     x = torch.randn(3, 2, 3, generator=generator)
     members = [ExpertAlignmentReward(expert, in_key=key, window=window, normalize=True,
-                                     scale=scale) for key, expert in zip("abc", experts)]
+                                     scale=scale)
+               for key, expert in zip("abc", experts, strict=True)]
     td = TensorDict({**{key: x[k] for k, key in enumerate("abc")},
                      "step_count": torch.full((2, 1), t)}, batch_size=[2])
     worst = WorstCaseReward(members)._call(td.clone())["reward"]
