@@ -46,6 +46,7 @@ from atnet_rl.agents import (
 from atnet_rl.agents.background_eval import EvaluationRequest, EvaluationSettings
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import (
+    evaluates_in_background,
     make_background_eval,
     make_buffer,
     make_cluster,
@@ -87,10 +88,6 @@ def train_ddpg(
 ) -> dict[str, Any]:
     """Trains and evaluates one DDPG agent; resumes from ``run_dir/checkpoint.pt`` if present.
     ``dataset``: the demos a refresh trains on (``refresh.every_frames`` set)."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, run_dir / "config.yaml")
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
     checkpoint, progress, best = TrainingCheckpoint(run_dir), Progress(), BestActor()
     first_episode = 0
     ensemble = ensemble_sources(cfg)
@@ -109,7 +106,17 @@ def train_ddpg(
             raise ConfigError(f"{checkpoint.path} holds a population of {stored_size}, the config "
                               f"asks for population.size={cfg.population.size}: use another "
                               "run.name")
+        if stored.get("pending_evaluation") is not None and not evaluates_in_background(cfg):
+            raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in the "
+                              "background: resume with eval.background=true (and neither "
+                              "refresh.every_frames nor eval.select_cameras)")
         first_episode = len(stored["progress"]["episodes"])
+    # Accepted: only now is the run directory written (a refused resume leaves it as it was).
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint.clean()
+    save_config(cfg, run_dir / "config.yaml")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
     envs = make_envs(cfg, embedding_checkpoint, expert, first_episode, ensemble)
     net, train_env, eval_env = envs.net, envs.train, envs.eval
     refresh = make_refresh(cfg, envs, expert, dataset, ROOT / cfg.embedding.config_dir,
@@ -135,10 +142,6 @@ def train_ddpg(
         population.collect_with(population.member_of_batch(progress.frames // frames_per_batch))
         pending = state.get("pending_evaluation")
         if pending is not None:  # due before the checkpoint, its result not yet kept
-            if background is None:
-                raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in "
-                                  "the background: resume with eval.background=true (and "
-                                  "neither refresh.every_frames nor eval.select_cameras)")
             background.submit(EvaluationRequest.from_state_dict(pending))
         print(f"{run_dir}: resuming from {checkpoint.path} at {progress.frames} frames")
     logger = RunLogger(run_dir, project=cfg.logger.project, config=to_dict(cfg),

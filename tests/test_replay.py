@@ -1,7 +1,11 @@
 """Prioritised combined replay: CER forcing, priorities, weights, state, DDPGLoss end to end."""
 
+import json
 import math
+import os
+import pickle
 from collections import Counter
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,7 +18,14 @@ from torchrl.data.replay_buffers import PrioritizedSampler
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from atnet_rl.replay import PrioritizedCombinedSampler, make_replay_buffer
+from atnet_rl.replay import (
+    PrioritizedCombinedSampler,
+    UnsafeDataError,
+    check_data_dir,
+    load_buffer,
+    make_replay_buffer,
+    save_buffer,
+)
 
 OBS, ACT = 4, 2
 
@@ -460,6 +471,77 @@ def test_dumps_loads_round_trip_gives_the_same_next_samples(tmp_path):
     fresh = make_replay_buffer(capacity=40, batch_size=8, num_envs=2)
     fresh.loads(tmp_path / "rb")
     assert_same_next_samples(rb, fresh)
+
+
+class Payload:
+    """Unpickled, it makes the folder ``marker``: whether a loader ran code from a file."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return os.mkdir, (self.marker,)
+
+
+def saved_buffer(run: Path) -> Path:
+    rb = make_replay_buffer(capacity=40, batch_size=8, num_envs=2)
+    fill_and_train(rb, 2)
+    save_buffer(rb, run / "replay_buffer_20")
+    return run / "replay_buffer_20"
+
+
+def test_a_saved_buffer_is_data_only_and_loads_back_the_same(tmp_path):
+    rb = make_replay_buffer(capacity=40, batch_size=8, num_envs=2)
+    fill_and_train(rb, 2)
+    save_buffer(rb, tmp_path / "run" / "rb")
+    files = {p.suffix for p in (tmp_path / "run" / "rb").rglob("*") if p.is_file()}
+    assert files == {".json", ".memmap"}  # TorchRL's prefetch.pkl is not kept
+    fresh = make_replay_buffer(capacity=40, batch_size=8, num_envs=2)
+    load_buffer(fresh, tmp_path / "run" / "rb", inside=tmp_path / "run")
+    assert_same_next_samples(rb, fresh)
+
+
+def plant_pickle(directory: Path, name: str, marker: Path) -> Path:
+    path = directory / name
+    path.write_bytes(pickle.dumps(Payload(marker)))
+    return path
+
+
+@pytest.mark.parametrize("where", ["prefetch.pkl", "storage/other.pickle", "transform.t",
+                                   "sampler/extra.pt"])
+def test_a_planted_pickle_is_refused_by_name_and_never_run(tmp_path, where):
+    directory = saved_buffer(tmp_path)
+    planted = plant_pickle(directory, where, tmp_path / "ran")
+    with pytest.raises(UnsafeDataError, match=f"{planted}: not a data file"):
+        load_buffer(make_replay_buffer(capacity=40, batch_size=8, num_envs=2), directory,
+                    inside=tmp_path)
+    assert not (tmp_path / "ran").exists()
+
+
+def test_a_memmap_naming_a_class_to_import_is_refused(tmp_path):
+    directory = saved_buffer(tmp_path)
+    meta = directory / "storage" / "meta.json"
+    content = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**content, "_tensorclass_type": "os.system"}))
+    with pytest.raises(UnsafeDataError, match=f"{meta} names the class"):
+        check_data_dir(directory, tmp_path)
+
+
+def test_a_buffer_directory_outside_the_run_or_a_link_is_refused(tmp_path):
+    elsewhere = saved_buffer(tmp_path / "elsewhere")
+    run = tmp_path / "run"
+    run.mkdir()
+    for outside in (elsewhere, run / ".." / "elsewhere" / "replay_buffer_20", run):
+        with pytest.raises(UnsafeDataError, match="is not a directory inside"):
+            check_data_dir(outside, run)
+    (run / "linked").symlink_to(elsewhere)
+    with pytest.raises(UnsafeDataError, match="linked is not a directory inside"):
+        check_data_dir(run / "linked", run)
+    inner = saved_buffer(run)
+    (inner / "writer" / "metadata.json").unlink()
+    (inner / "writer" / "metadata.json").symlink_to(elsewhere / "writer" / "metadata.json")
+    with pytest.raises(UnsafeDataError, match="metadata.json is a link"):
+        check_data_dir(inner, run)
 
 
 def test_loading_state_of_another_cer_setup_raises(tmp_path):

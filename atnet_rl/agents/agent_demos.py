@@ -71,6 +71,8 @@ def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisod
         FileNotFoundError: ``run_dir`` holds no config.yaml or no checkpoint.pt.
         ValueError: the run's episodes cannot be replayed one by one (several env workers or
             collectors interleave them, or the buffer overwrote its first transitions).
+        atnet_rl.replay.UnsafeDataError: the buffer directory the checkpoint names lies outside
+            ``run_dir`` or holds what is not data (a pickle: nothing is unpickled).
     """
     run_dir = Path(run_dir)
     config = run_dir / "config.yaml"
@@ -87,13 +89,13 @@ def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisod
     if not checkpoint.exists():
         raise FileNotFoundError(f"{run_dir} holds no {checkpoint.name} (no checkpoint yet)")
     state = checkpoint.peek()
-    buffer = run_dir / state["replay_buffer"]
+    buffer = checkpoint.buffer_dir(state)  # inside run_dir, only data: nothing is unpickled
     logged = state["progress"]["episodes"]
     writer = json.loads((buffer / "writer" / "metadata.json").read_text())
     count = int(writer["cursor"])
     if int(writer["write_count"]) != count:
         raise ValueError(f"{buffer}: the buffer overwrote its oldest transitions")
-    data = TensorDict.load_memmap(buffer / "storage")[:count]
+    data = TensorDict.load_memmap(buffer / "storage", allow_pickle=False)[:count]
     steps = data["step_count"].reshape(-1).numpy()
     done = data["next", "done"].reshape(-1).numpy()
     observations = data["observation"].numpy()

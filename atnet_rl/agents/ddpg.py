@@ -29,6 +29,9 @@ from torchrl.data import TensorDictReplayBuffer, TensorSpec
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from atnet_rl.agents.training_state import load_training_state, save_training_state
+from atnet_rl.files import fsync_path, remove_temp_files
+from atnet_rl.nets.checkpoint import CheckpointError
+from atnet_rl.replay import check_data_dir, load_buffer, save_buffer
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 LOSS_KINDS = ("ddpg", "td3")
@@ -287,11 +290,14 @@ class Progress:
 
 @dataclass
 class TrainingCheckpoint:
-    """``run_dir/checkpoint.pt`` plus ``run_dir/replay_buffer_<frames>/``, replaced atomically.
+    """``run_dir/checkpoint.pt`` plus the replay buffer's directory it names, replaced so that a
+    run killed at any instant leaves a complete pair.
 
-    The buffer directory is written under a temporary name and renamed, the checkpoint file
-    (which names the buffer directory) is then replaced in one step, and only after that are
-    older buffer directories removed: a run killed at any point leaves a complete pair.
+    Each save writes the buffer under a temporary name, flushes it to the disk and renames it to
+    a name no directory has (``replay_buffer_<frames>``, ``replay_buffer_<frames>_1`` for a second
+    save at the same frame count: the directory the checkpoint names is never overwritten), then
+    replaces the checkpoint file (which names the new directory) in one step, and only then
+    removes the older directories. :meth:`clean` removes what a kill left behind.
     """
 
     run_dir: Path
@@ -306,23 +312,46 @@ class TrainingCheckpoint:
 
     def save(self, buffer: TensorDictReplayBuffer, frames: int, **parts: Any) -> Path:
         """Writes ``parts`` (objects with ``state_dict``, or plain state) and the buffer."""
-        buffer_dir = f"replay_buffer_{frames}"
+        buffer_dir, k = f"replay_buffer_{frames}", 0
+        while (self.run_dir / buffer_dir).exists():
+            k += 1
+            buffer_dir = f"replay_buffer_{frames}_{k}"
         partial = self.run_dir / f".{buffer_dir}.partial"
         shutil.rmtree(partial, ignore_errors=True)
-        buffer.dumps(partial)
-        shutil.rmtree(self.run_dir / buffer_dir, ignore_errors=True)
+        save_buffer(buffer, partial)
         partial.rename(self.run_dir / buffer_dir)
+        fsync_path(self.run_dir)
         state = {k: v.state_dict() if hasattr(v, "state_dict") else v for k, v in parts.items()}
         save_training_state(self.path, replay_buffer=buffer_dir, torch_rng=torch.get_rng_state(),
                             **state)
-        for old in self.run_dir.glob("replay_buffer_*"):
-            if old.name != buffer_dir:
-                shutil.rmtree(old)
+        self._remove_buffers(keep=buffer_dir)
         return self.path
+
+    def clean(self) -> None:
+        """Removes what a run killed while saving left in ``run_dir``: temp files, a partial
+        buffer directory, buffer directories the checkpoint does not name. Call it at the start
+        of a run, once the run is accepted."""
+        remove_temp_files(self.run_dir)
+        self._remove_buffers(keep=self.peek()["replay_buffer"] if self.exists() else None)
+
+    def _remove_buffers(self, keep: str | None) -> None:
+        for old in [*self.run_dir.glob("replay_buffer_*"),
+                    *self.run_dir.glob(".replay_buffer_*.partial")]:
+            if old.name != keep and old.is_dir() and not old.is_symlink():
+                shutil.rmtree(old)
 
     def peek(self) -> dict[str, Any]:
         """The stored state, restoring nothing."""
         return load_training_state(self.path)
+
+    def buffer_dir(self, state: Mapping[str, Any]) -> Path:
+        """The replay buffer directory ``state`` (:meth:`peek`) names, once checked to lie in
+        ``run_dir`` and to hold only data (:func:`atnet_rl.replay.check_data_dir`)."""
+        name = state.get("replay_buffer")
+        if not isinstance(name, str):
+            raise CheckpointError(f"{self.path} names no replay buffer directory "
+                                  f"(replay_buffer={name!r})")
+        return check_data_dir(self.run_dir / name, self.run_dir)
 
     def load(self, buffer: TensorDictReplayBuffer, **parts: Any) -> dict[str, Any]:
         """Restores ``parts`` and the buffer; returns the whole stored state.
@@ -331,9 +360,10 @@ class TrainingCheckpoint:
         once everything that draws at construction (the collector) is built.
         """
         state = load_training_state(self.path)
+        directory = self.buffer_dir(state)
         for key, part in parts.items():
             part.load_state_dict(state[key])
-        buffer.loads(self.run_dir / state["replay_buffer"])
+        load_buffer(buffer, directory, self.run_dir)
         return state
 
 

@@ -195,10 +195,17 @@ def make_background_eval(cfg: DictConfig, envs: Envs, actor: torch.nn.Module,
     when they run in the learner's process: background off, no evaluations during training,
     or a reward they cannot see from there (``refresh.every_frames``, which changes it during
     the run, and ``eval.select_cameras``, whose scores need the learner's networks)."""
-    e = cfg.eval
-    if not e.background or not e.every_frames or e.select_cameras or envs.eval_factory is None:
+    if not evaluates_in_background(cfg) or envs.eval_factory is None:
         return None
     return BackgroundEvaluator(envs.eval_factory, actor, settings, num_threads=cfg.num_threads)
+
+
+def evaluates_in_background(cfg: DictConfig) -> bool:
+    """Whether the run's evaluations during training run in a second process
+    (:func:`make_background_eval`)."""
+    e = cfg.eval
+    return bool(e.background and e.every_frames and not e.select_cameras
+                and cfg.refresh.every_frames is None)
 
 
 def make_cluster(cfg: DictConfig) -> RayCluster:

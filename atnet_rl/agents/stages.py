@@ -8,12 +8,13 @@ user input runs in :func:`check_inputs`, before any demo is recorded or any netw
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from atnet_rl.agents.collectors import check_backend
 from atnet_rl.agents.expert_video import ExpertVideo, load_expert_video, record_expert_demo
@@ -21,7 +22,7 @@ from atnet_rl.agents.factories import make_cluster
 from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, InputError
+from atnet_rl.config import ConfigError, InputError, MissingFileError
 from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import (
     EmbeddingNet,
@@ -33,6 +34,21 @@ from atnet_rl.nets import (
 from atnet_rl.nets.checkpoint import read_checkpoint
 
 ARCHITECTURES = ("atnet", "tcn")  # the config's names (atnet_rl.nets.architecture_class)
+# Integer keys and the least value each can take; a zero or negative count or interval would
+# divide by zero, loop without end or report an untrained agent after the whole budget.
+LEAST_INTS = {
+    "run.checkpoint_every_frames": 1, "env.image_size": 1, "env.num_beads": 1,
+    "env.max_episode_steps": 1, "collector.total_frames": 1, "collector.frames_per_batch": 1,
+    "collector.init_random_frames": 0, "collector.num_workers": 1, "collector.num_collectors": 1,
+    "buffer.capacity": 1, "buffer.batch_size": 1, "eval.final_episodes": 1,
+    "eval.every_frames": 0, "logger.reward_window": 1, "demos.workers": 1, "reward.window": 0,
+    "embedding.iterations": 1, "embedding.eval_every": 1, "exploration.annealing_frames": 0,
+    "state.time_frequencies": 0, "num_threads": 0,
+}  # fmt: skip
+POSITIVE_FLOATS = ("reward.scale", "optim.lr_actor", "optim.lr_critic", "optim.utd_ratio",
+                   "eval.video_fps")
+SEED_KEYS = ("seed", "expert.seed")
+SEED_END = 2**32  # numpy's seeds are 0 <= seed < 2**32
 LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
@@ -62,6 +78,8 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
     """
     import envs
 
+    check_run_name(cfg.run.name)
+    check_numbers(cfg)
     for name in architectures:
         if name not in ARCHITECTURES:
             raise ConfigError(
@@ -110,12 +128,16 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         raise ConfigError(f"embedding.train must be true or false, got {cfg.embedding.train!r}")
     for name in architectures:
         path = embedding_source(cfg, name)
-        if path is None:
+        if path is None:  # trained here
+            pretrained = cfg.embedding.pretrained
+            if pretrained is not None and not Path(pretrained).is_file():
+                raise MissingFileError(f"embedding.pretrained={pretrained} does not exist (the "
+                                       "backbone weights the embedding trained here starts from)")
             continue
         if not path.is_file():
             what = (f"embedding.checkpoints.{name}={path}" if cfg.embedding.checkpoints[name]
                     else f"the shipped {name} embedding {path} (a broken installation?)")
-            raise FileNotFoundError(f"{what} does not exist")
+            raise MissingFileError(f"{what} does not exist")
         checkpoint = read_checkpoint(path)
         try:
             check_embedding(load_embedding_net(checkpoint), name, cfg.env.image_size, str(path))
@@ -140,6 +162,41 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         raise ConfigError(f"expert.fps must be a positive number, got {cfg.expert.fps!r}")
     return load_expert_video(cfg.expert.video, cfg.env.max_episode_steps,
                              image_size=cfg.env.image_size, fps=cfg.expert.fps)
+
+
+def check_run_name(name: str) -> None:
+    """Raises :class:`ConfigError` unless ``run.name`` is one path component: the run lands in
+    ``run.root/run.name``, and ``../x`` or ``/x`` would put it (and its resume) elsewhere."""
+    separators = [sep for sep in (os.sep, os.altsep, "/") if sep]
+    if not name or name in (".", "..") or any(sep in name for sep in separators):
+        raise ConfigError(f"run.name must be one folder name (no '/', not '.' or '..', not "
+                          f"empty): the run lands in run.root/run.name; got {name!r}")
+
+
+def check_numbers(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` for a count, interval, scale or seed out of its range
+    (:data:`LEAST_INTS`, :data:`POSITIVE_FLOATS`, :data:`SEED_KEYS`), naming the key."""
+    for key, least in LEAST_INTS.items():
+        value = OmegaConf.select(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ConfigError(f"{key} must be an integer >= {least}, got {value!r}")
+    for key in POSITIVE_FLOATS:
+        value = OmegaConf.select(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+            raise ConfigError(f"{key} must be a positive number, got {value!r}"
+                              + (" (a negative scale pays the agent for moving away from the "
+                                 "expert)" if key == "reward.scale" else ""))
+    for key in SEED_KEYS:
+        value = OmegaConf.select(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < SEED_END:
+            raise ConfigError(f"{key} must be an integer in [0, 2**32) (numpy's seeds), got "
+                              f"{value!r}")
+    if cfg.eval.every_frames and cfg.eval.episodes < 1:
+        raise ConfigError(f"eval.episodes must be >= 1 with evaluations during training "
+                          f"(eval.every_frames={cfg.eval.every_frames}), got {cfg.eval.episodes}")
+    if cfg.buffer.batch_size > cfg.buffer.capacity:
+        raise ConfigError(f"buffer.batch_size={cfg.buffer.batch_size} must not exceed "
+                          f"buffer.capacity={cfg.buffer.capacity}")
 
 
 def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
@@ -319,7 +376,7 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
                           "run's own embedding is a member already)")
     for path in paths:
         if not path.is_file():
-            raise FileNotFoundError(f"reward.ensemble: {path} does not exist")
+            raise MissingFileError(f"reward.ensemble: {path} does not exist")
         checkpoint = read_checkpoint(path)
         net = load_embedding_net(checkpoint)
         check_image_size(net.image_size, cfg.env.image_size,
