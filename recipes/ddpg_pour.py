@@ -82,6 +82,27 @@ EVAL_SEED_OFFSET = 1_000_003  # start poses of the evaluations during training
 FINAL_EVAL_SEED_OFFSET = 2_000_003  # other start poses for the final evaluation
 
 
+def check_resume(cfg: DictConfig, checkpoint: TrainingCheckpoint) -> dict[str, Any] | None:
+    """The state of the run ``checkpoint`` holds, once checked to be one that ``cfg`` can
+    continue (a readable checkpoint naming a buffer of data inside its run directory, the same
+    population, an evaluation under way only where one can run); None for a new run. Reads only.
+    """
+    if not checkpoint.exists():
+        return None
+    stored = checkpoint.peek()
+    checkpoint.buffer_dir(stored)
+    stored_size = 1 + sum(key.startswith("learner_") for key in stored)
+    if stored_size != cfg.population.size:
+        raise ConfigError(f"{checkpoint.path} holds a population of {stored_size}, the config "
+                          f"asks for population.size={cfg.population.size}: use another "
+                          "run.name")
+    if stored.get("pending_evaluation") is not None and not evaluates_in_background(cfg):
+        raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in the "
+                          "background: resume with eval.background=true (and neither "
+                          "refresh.every_frames nor eval.select_cameras)")
+    return stored
+
+
 def train_ddpg(
     cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, run_dir: Path,
     dataset: Path | None = None, architecture: str = "atnet",
@@ -92,8 +113,8 @@ def train_ddpg(
     first_episode = 0
     ensemble = ensemble_sources(cfg)
     embedding_digest = "+".join(file_digest(p) for p in [embedding_checkpoint, *ensemble])
-    if checkpoint.exists():  # the episode count fixes the next episodes' seeds
-        stored = checkpoint.peek()
+    stored = check_resume(cfg, checkpoint)
+    if stored is not None:
         if stored.get("embedding_digest", embedding_digest) != embedding_digest:
             raise ConfigError(
                 f"{checkpoint.path} was trained with another embedding than {embedding_checkpoint}"
@@ -101,16 +122,7 @@ def train_ddpg(
                    else "")
                 + " (its states and rewards would not match): use another run.name"
             )
-        stored_size = 1 + sum(key.startswith("learner_") for key in stored)
-        if stored_size != cfg.population.size:
-            raise ConfigError(f"{checkpoint.path} holds a population of {stored_size}, the config "
-                              f"asks for population.size={cfg.population.size}: use another "
-                              "run.name")
-        if stored.get("pending_evaluation") is not None and not evaluates_in_background(cfg):
-            raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in the "
-                              "background: resume with eval.background=true (and neither "
-                              "refresh.every_frames nor eval.select_cameras)")
-        first_episode = len(stored["progress"]["episodes"])
+        first_episode = len(stored["progress"]["episodes"])  # fixes the next episodes' seeds
     # Accepted: only now is the run directory written (a refused resume leaves it as it was).
     run_dir.mkdir(parents=True, exist_ok=True)
     checkpoint.clean()
@@ -315,6 +327,10 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     cfg = load_config(config_path, list(overrides), schema=DDPGConfig)
     architectures = ["atnet", "tcn"] if cfg.compare else [cfg.embedding.architecture]
     user_video = check_inputs(cfg, architectures)
+    base = Path(cfg.run.root) / cfg.run.name
+    run_dirs = {name: base / name if cfg.compare else base for name in architectures}
+    for run_dir in run_dirs.values():  # a run that cannot resume stops before any work
+        check_resume(cfg, TrainingCheckpoint(run_dir))
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     stages, started = StageTimer(), time.perf_counter()
@@ -328,14 +344,12 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
         demo_seeds |= dataset_seeds(dataset)
     with stages.stage("expert"):
         expert = ensure_expert(cfg, demo_seeds, user_video)
-    base = Path(cfg.run.root) / cfg.run.name
     runs = {}
     for name in architectures:
         with stages.stage(f"embedding_{name}"):
             embedding = ensure_embedding(cfg, name, dataset, ROOT / cfg.embedding.config_dir)
         with stages.stage(f"ddpg_{name}"):
-            runs[name] = train_ddpg(cfg, embedding, expert, base / name if cfg.compare else base,
-                                    dataset, name)
+            runs[name] = train_ddpg(cfg, embedding, expert, run_dirs[name], dataset, name)
     result: dict[str, Any] = {"runs": runs, "stages": stages.seconds}
     if cfg.compare:
         result["comparison"] = write_comparison(base, runs, cfg.logger.reward_window)

@@ -9,7 +9,10 @@ import ast
 import csv
 import json
 import os
+import pickle
+import random
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -18,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import Payload
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
@@ -51,7 +55,7 @@ from atnet_rl.data import MultiViewVideos, write_demo
 from atnet_rl.files import torch_save
 from atnet_rl.nets import TCN, ATNet, ImageSizeError, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.replay import make_replay_buffer
+from atnet_rl.replay import UnsafeDataError, load_buffer, make_replay_buffer
 from atnet_rl.train import load_embedding_config
 from envs.cameras import SEEN_CAMERAS
 from envs.recording import camera_specs, replay_rollout
@@ -125,7 +129,7 @@ def eval_numbers(run: Path) -> dict:
 def buffer_contents(run: Path):
     state = load_training_state(run / "checkpoint.pt")
     buffer = make_replay_buffer(500, 8)
-    buffer.loads(run / state["replay_buffer"])
+    load_buffer(buffer, run / state["replay_buffer"], inside=run)
     return state, buffer[: len(buffer)]
 
 
@@ -214,6 +218,13 @@ def test_bench_seeds_runs_each_seed_once_and_reports_it(shared, tmp_path, capsys
     assert "2 of 2 runs reused; running 0" in capsys.readouterr().out
     assert again["table"] == first["table"]
     assert logs == {p: p.stat().st_mtime_ns for p in (tmp_path / "out").glob("*.log")}
+
+
+def snapshot(root: Path) -> dict[str, tuple[int, int, bytes]]:
+    """Every file under ``root``: size, modification time and, for the small ones, the bytes."""
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns,
+                                       p.read_bytes() if p.stat().st_size < 1 << 16 else b"")
+            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def alive() -> set[int]:
@@ -341,9 +352,11 @@ def test_a_population_evaluates_every_member_keeps_the_best_and_resumes_as_one_r
     for key, value in state["learner_1"]["loss"].items():
         assert torch.equal(resumed["learner_1"]["loss"][key], value), key
 
+    before = snapshot(tmp_path / "q")
     refused = run_recipe(*tiny(shared, tmp_path, "run.name=q", "reward.source=joints"),
                          check=False)
-    assert refused.returncode != 0 and "holds a population of 2" in refused.stderr
+    assert refused.returncode == 2 and "holds a population of 2" in refused.stderr
+    assert snapshot(tmp_path / "q") == before  # config.yaml still says the run's own config
 
 
 @pytest.mark.parametrize("size", ["0", "-1", "two"])
@@ -905,3 +918,135 @@ def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
     OmegaConf.save(cfg, interleaved / "config.yaml")
     with pytest.raises(ValueError, match="interleaved in the buffer"):
         run_episodes(interleaved)
+
+
+# -- a run directory is data; every bad input is one line before any work; saves survive kills --
+
+
+def bad_files(folder: Path) -> None:
+    """The files the bad inputs below name: videos and checkpoints that cannot be used, and a
+    run whose checkpoint is random bytes."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "empty.mp4").write_bytes(b"")
+    (folder / "garbage.mp4").write_bytes(b"this is not a video" * 10)
+    (folder / "random.pt").write_bytes(np.random.default_rng(0).bytes(4096))
+    torch_save({"architecture": "ATNet", "config": Payload(folder / "ran"), "state_dict": {}},
+               folder / "payload.pt")
+    (folder / "runs" / "planted").mkdir(parents=True)
+    (folder / "runs" / "planted" / "checkpoint.pt").write_bytes(
+        np.random.default_rng(1).bytes(4096))
+
+
+BAD_INPUTS = [  # (overrides, what the one error line says); {in} is the folder of bad_files
+    (["seed=-1"], "seed must be an integer in [0, 2**32)"),
+    ([f"seed={2**32}"], "seed must be an integer in [0, 2**32)"),
+    (["expert.seed=-5"], "expert.seed must be an integer in [0, 2**32)"),
+    (["run.checkpoint_every_frames=0"], "run.checkpoint_every_frames must be an integer >= 1"),
+    (["collector.frames_per_batch=0"], "collector.frames_per_batch must be an integer >= 1"),
+    (["collector.total_frames=0"], "collector.total_frames must be an integer >= 1"),
+    (["eval.episodes=0"], "eval.episodes must be >= 1 with evaluations during training"),
+    (["eval.final_episodes=0"], "eval.final_episodes must be an integer >= 1"),
+    (["reward.scale=-0.1"], "reward.scale must be a positive number"),
+    (["run.name=../escaped_run"], "run.name must be one folder name"),
+    (["run.name=/abs/path"], "run.name must be one folder name"),
+    (["run.name="], "run.name must be one folder name"),
+    (["env.layout=random", "expert.video={in}/missing.mp4"], "{in}/missing.mp4"),
+    (["env.layout=random", "expert.video={in}/empty.mp4"], "{in}/empty.mp4"),
+    (["env.layout=random", "expert.video={in}/garbage.mp4"], "{in}/garbage.mp4"),
+    (["embedding.checkpoints.atnet={in}/missing.pt"],
+     "embedding.checkpoints.atnet={in}/missing.pt does not exist"),
+    (["embedding.checkpoints.atnet={in}/random.pt"], "{in}/random.pt is not a readable"),
+    (["embedding.checkpoints.atnet={in}/payload.pt"], "{in}/payload.pt is not a readable"),
+    (["run.name=planted"], "{in}/runs/planted/checkpoint.pt is not a readable"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "message"), BAD_INPUTS,
+                         ids=[" ".join(o) for o, _ in BAD_INPUTS])
+def test_a_bad_input_is_one_error_line_before_anything_is_written(tmp_path, overrides, message):
+    folder = tmp_path / "in"
+    bad_files(folder)
+    before = snapshot(tmp_path)
+    overrides = [o.replace("{in}", str(folder)) for o in overrides]
+    refused = run_recipe(*tiny(tmp_path / "shared", folder / "runs", *overrides), check=False)
+    errors = [line for line in refused.stderr.splitlines() if "error" in line.lower()]
+    assert refused.returncode == 2, refused.stderr[-3000:]
+    assert errors == [f"ddpg_pour.py: error: {errors[0].split(': error: ', 1)[1]}"]
+    assert message.replace("{in}", str(folder)) in errors[0] and refused.stderr.endswith("\n")
+    assert "Traceback" not in refused.stderr and "weights_only=False" not in refused.stderr
+    assert snapshot(tmp_path) == before  # no run, demo, expert or embedding was written
+    assert not (folder / "ran").exists()  # the pickled payload never ran
+
+
+def test_a_planted_pickle_in_a_run_directory_stops_the_resume_and_never_runs(shared, tmp_path):
+    """TorchRL's loads unpickles prefetch.pkl, tensordict's memmap loader other.pickle: a run
+    directory from someone else is refused where it holds one, and where checkpoint.pt names a
+    buffer outside it, before any work and leaving it as it was."""
+    frames = ("reward.source=joints", "eval.every_frames=0")
+    run_recipe(*tiny(shared, tmp_path, "run.name=shared_run", *frames,
+                     f"collector.total_frames={2 * STEPS}"))
+    run = tmp_path / "shared_run"
+    state = load_training_state(run / "checkpoint.pt")
+    planted = run / state["replay_buffer"] / "prefetch.pkl"
+    planted.write_bytes(pickle.dumps(Payload(tmp_path / "ran")))
+    before = snapshot(tmp_path)
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=shared_run", *frames), check=False)
+    assert refused.returncode == 2
+    assert refused.stderr.splitlines()[-1].startswith(f"ddpg_pour.py: error: {planted}: not a "
+                                                      "data file")
+    assert snapshot(tmp_path) == before and not (tmp_path / "ran").exists()
+    with pytest.raises(UnsafeDataError, match=f"{planted}: not a data file"):
+        run_episodes(run)  # agent demos read the same directory
+    planted.unlink()
+    other = run / state["replay_buffer"] / "storage" / "other.pickle"  # tensordict's sidecar
+    other.write_bytes(pickle.dumps(Payload(tmp_path / "ran")))
+    with pytest.raises(UnsafeDataError, match=f"{other}: not a data file"):
+        run_episodes(run)
+    assert not (tmp_path / "ran").exists()
+    other.unlink()
+    elsewhere = tmp_path / "elsewhere"  # a complete buffer, outside the run directory
+    shutil.copytree(run / state["replay_buffer"], elsewhere)
+    torch_save({**state, "replay_buffer": str(elsewhere)}, run / "checkpoint.pt")
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=shared_run", *frames), check=False)
+    assert refused.returncode == 2 and refused.stderr.splitlines()[-1].startswith(
+        f"ddpg_pour.py: error: {elsewhere} is not a directory inside {run}")
+
+
+def saving(run: Path) -> set[str]:
+    """A partial buffer directory or a temp checkpoint file: what a save under way shows."""
+    try:
+        return {p.name for p in run.iterdir()
+                if p.name.startswith((".replay_buffer_", ".checkpoint."))}
+    except FileNotFoundError:
+        return set()
+
+
+def test_a_run_killed_at_random_instants_of_its_checkpointing_resumes_to_the_same_numbers(
+        shared, tmp_path):
+    """SIGKILL while a checkpoint is being written (its buffer directory or its file), then
+    start again: the run ends as the uninterrupted one, and what the kills left is gone."""
+    budget = ("reward.source=joints", "eval.every_frames=0", "eval.background=false",
+              f"collector.total_frames={8 * STEPS}", f"run.checkpoint_every_frames={STEPS}")
+    run_recipe(*tiny(shared, tmp_path, "run.name=whole", *budget))
+    run = tmp_path / "killed"
+    command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed", *budget)]
+    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    rng, kills = random.Random(0), 0
+    for _ in range(4):
+        process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 300
+        left = saving(run)  # by the last kill, until the run's start removes them
+        while process.poll() is None and time.monotonic() < deadline and (
+                left & saving(run) or not saving(run)):
+            time.sleep(0.001)
+        time.sleep(rng.uniform(0.0, 0.05))
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+        kills += process.returncode == -signal.SIGKILL
+    assert kills >= 3, "the run ended before it could be killed while saving"
+    run_recipe(*tiny(shared, tmp_path, "run.name=killed", *budget))
+    assert eval_numbers(run) == eval_numbers(tmp_path / "whole")
+    assert not [p.name for p in run.iterdir() if p.name.startswith(".")]
+    assert [p.name for p in run.glob("replay_buffer_*")] == [
+        load_training_state(run / "checkpoint.pt")["replay_buffer"]]

@@ -2,13 +2,13 @@
 
 import json
 import math
-import os
 import pickle
 from collections import Counter
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import Payload
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
@@ -471,16 +471,6 @@ def test_dumps_loads_round_trip_gives_the_same_next_samples(tmp_path):
     fresh = make_replay_buffer(capacity=40, batch_size=8, num_envs=2)
     fresh.loads(tmp_path / "rb")
     assert_same_next_samples(rb, fresh)
-
-
-class Payload:
-    """Unpickled, it makes the folder ``marker``: whether a loader ran code from a file."""
-
-    def __init__(self, marker: Path):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return os.mkdir, (self.marker,)
 
 
 def saved_buffer(run: Path) -> Path:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import Payload
 from tensordict import TensorDict
 
 from atnet_rl.agents import Progress, TrainingCheckpoint, load_training_state
@@ -20,16 +21,6 @@ from atnet_rl.files import torch_save
 from atnet_rl.nets import ATNet, read_checkpoint
 from atnet_rl.nets.checkpoint import CheckpointError
 from atnet_rl.replay import UnsafeDataError, make_replay_buffer
-
-
-class Payload:
-    """Unpickled, it makes the folder ``marker``: whether a loader ran code from a file."""
-
-    def __init__(self, marker: Path):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return os.mkdir, (self.marker,)
 
 
 def filled_buffer(rows: int = 64):
