@@ -223,10 +223,23 @@ def test_ray_backend_on_a_local_cluster(shared, tmp_path):
     serves the weight check in this process, then the recipe joins it by its address."""
     import ray
 
-    collector, *agent = collector_of(shared, "ray", "collector.ray.num_cpus=4")
+    collector, *agent = collector_of(shared, "ray", "collector.ray.num_cpus=4",
+                                     "collector.ray.sync_timeout_s=321")
     try:
         check_workers_follow_the_learner(collector, *agent)
+        # every worker process waits as long as the key says (TorchRL's own is 60 s)
+        in_worker = ray.remote(lambda: __import__("torchrl.weight_update._ray", fromlist=["_"])
+                               ._DIST_TIMEOUT.total_seconds())
+        assert ray.get(in_worker.remote()) == 321.0
         address = ray.get_runtime_context().gcs_address
+        late = run_recipe(*tiny(shared, tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
+                                f"collector.ray.address={address}", "run.name=late",
+                                "collector.ray.sync_timeout_s=0.001"), check=False)
+        assert late.returncode == 2, late.stderr[-3000:]
+        assert late.stderr.splitlines()[-1].startswith(
+            "ddpg_pour.py: error: the Ray weight sync timed out after "
+            "collector.ray.sync_timeout_s=0.001 s (a busy machine or cluster starts its actors "
+            "slowly): raise collector.ray.sync_timeout_s")
         out = run_recipe(*tiny(shared, tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
                                f"collector.ray.address={address}", "run.name=ray"))
     finally:

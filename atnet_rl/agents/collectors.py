@@ -33,10 +33,12 @@ from __future__ import annotations
 
 import copy
 import functools
+import os
 import socket
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from datetime import timedelta
 from typing import Any
 
 import numpy as np
@@ -47,11 +49,12 @@ from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 
 from atnet_rl.agents.worker import Worker
-from atnet_rl.config import ConfigError
+from atnet_rl.config import ConfigError, InputError
 
 BACKENDS = ("single", "pipelined", "multi_sync", "ray")
 RAY_INSTALL = 'pip install -e ".[distributed]"'
 ADDRESS_TIMEOUT_S = 5.0
+SYNC_TIMEOUT_ENV = "ATNET_RL_RAY_SYNC_TIMEOUT_S"  # carries collector.ray.sync_timeout_s to actors
 
 
 @dataclass(frozen=True)
@@ -69,16 +72,45 @@ class RayCluster:
     address: str | None = None
     num_cpus: int | None = None
     cpus_per_collector: float = 1.0
+    sync_timeout_s: float = 600.0
 
     def init_config(self) -> dict[str, Any]:
         """The keyword arguments of ``ray.init`` (RayCollector's ``ray_init_config``).
 
         A local cluster is asked for as ``address="local"``: with ``None`` Ray would join the
         cluster named by ``RAY_ADDRESS`` or the last one ``ray start`` ran on this machine.
+        Every worker process of the job sets the weight sync's timeout at its start
+        (:func:`set_weight_sync_timeout`, Ray's ``worker_process_setup_hook``).
         """
+        runtime_env = {"env_vars": {SYNC_TIMEOUT_ENV: str(self.sync_timeout_s)},
+                       "worker_process_setup_hook": f"{__name__}.set_weight_sync_timeout"}
         if self.address is not None:
-            return {"address": self.address}
-        return {"address": "local", "num_cpus": self.num_cpus, "include_dashboard": False}
+            return {"address": self.address, "runtime_env": runtime_env}
+        return {"address": "local", "num_cpus": self.num_cpus, "include_dashboard": False,
+                "runtime_env": runtime_env}
+
+
+class WeightSyncTimeoutError(InputError):
+    """TorchRL's Ray weight sync timed out (an actor did not join or take its weights in time);
+    the message names the key that sets the timeout."""
+
+
+def set_weight_sync_timeout(seconds: float | None = None) -> None:
+    """Sets how long TorchRL's Ray weight sync waits (``seconds``; ``None``: the environment's
+    :data:`SYNC_TIMEOUT_ENV`, as a Ray worker's setup hook reads it).
+
+    TorchRL 0.14's :class:`~torchrl.weight_update.RayWeightSyncScheme` takes no timeout: both
+    sides read the module's ``_DIST_TIMEOUT`` (60 s) when they join and at each transfer, in the
+    learner and in every actor process, so it is set in each of them.
+    """
+    from torchrl.weight_update import _ray
+
+    if seconds is None:
+        seconds = float(os.environ[SYNC_TIMEOUT_ENV])
+    if not isinstance(getattr(_ray, "_DIST_TIMEOUT", None), timedelta):
+        raise RuntimeError("torchrl.weight_update._ray._DIST_TIMEOUT is gone: this TorchRL sets "
+                           "its Ray weight sync's timeout otherwise (collectors.py is for 0.14)")
+    _ray._DIST_TIMEOUT = timedelta(seconds=seconds)
 
 
 def check_backend(backend: str, cluster: RayCluster, num_collectors: int) -> None:
@@ -179,9 +211,11 @@ def make_collector(
                                   init_random_frames, seed, first_batch, in_flight)
     if backend != "ray":
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    from torch.distributed import DistError
     from torchrl.collectors.distributed import RayCollector
 
     cluster = cluster or RayCluster()
+    set_weight_sync_timeout(cluster.sync_timeout_s)
     collector = RayCollector(list(env), policy, frames_per_batch=frames_per_batch,
                              total_frames=total_frames, init_random_frames=init_random_frames,
                              sync=True, collector_class=Collector,
@@ -189,7 +223,15 @@ def make_collector(
                              remote_configs={"num_cpus": cluster.cpus_per_collector})
     # Connects the weight sync now: the actors start from the learner's weights, and the first
     # batch is not collected by a policy that has never been synchronised (RayCollector warns).
-    collector.update_policy_weights_()
+    try:
+        collector.update_policy_weights_()
+    except DistError as err:  # DistStoreError: an actor did not join in time
+        collector.shutdown()
+        raise WeightSyncTimeoutError(
+            f"the Ray weight sync timed out after collector.ray.sync_timeout_s="
+            f"{cluster.sync_timeout_s:g} s (a busy machine or cluster starts its actors slowly): "
+            f"raise collector.ray.sync_timeout_s ({type(err).__name__}: "
+            f"{str(err).splitlines()[0]})") from None
     return collector
 
 

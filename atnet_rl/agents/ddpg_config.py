@@ -170,6 +170,7 @@ class ExplorationConfig:
 class RayConfig:
     address: str | None = MISSING
     num_cpus: int | None = MISSING
+    sync_timeout_s: float = MISSING
 
 
 @dataclass

@@ -212,7 +212,8 @@ def make_cluster(cfg: DictConfig) -> RayCluster:
     """Where the ``ray`` backend's collectors run (``collector.ray``); each actor reserves a CPU
     per env worker."""
     return RayCluster(cfg.collector.ray.address, cfg.collector.ray.num_cpus,
-                      cpus_per_collector=cfg.collector.num_workers)
+                      cpus_per_collector=cfg.collector.num_workers,
+                      sync_timeout_s=cfg.collector.ray.sync_timeout_s)
 
 
 def make_agent(

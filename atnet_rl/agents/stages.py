@@ -46,7 +46,7 @@ LEAST_INTS = {
     "state.time_frequencies": 0, "num_threads": 0,
 }  # fmt: skip
 POSITIVE_FLOATS = ("reward.scale", "optim.lr_actor", "optim.lr_critic", "optim.utd_ratio",
-                   "eval.video_fps")
+                   "eval.video_fps", "collector.ray.sync_timeout_s")
 SEED_KEYS = ("seed", "expert.seed")
 SEED_END = 2**32  # numpy's seeds are 0 <= seed < 2**32
 LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
