@@ -1032,19 +1032,24 @@ def test_a_run_killed_at_random_instants_of_its_checkpointing_resumes_to_the_sam
     command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed", *budget)]
     env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
     rng, kills = random.Random(0), 0
-    for _ in range(4):
-        process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL)
+    # in turn while the buffer directory is written, and while the checkpoint file is
+    for phase, longest in [(".replay_buffer_", 0.05), (".checkpoint.", 0.01)] * 3:
+        log = tmp_path / "stderr.txt"
+        with open(log, "w") as stderr:
+            process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                       stderr=stderr)
         deadline = time.monotonic() + 300
         left = saving(run)  # by the last kill, until the run's start removes them
         while process.poll() is None and time.monotonic() < deadline and (
-                left & saving(run) or not saving(run)):
+                left & saving(run) or not any(n.startswith(phase) for n in saving(run))):
             time.sleep(0.001)
-        time.sleep(rng.uniform(0.0, 0.05))
+        time.sleep(rng.uniform(0.0, longest))
         process.send_signal(signal.SIGKILL)
         process.wait()
+        assert process.returncode in (0, -signal.SIGKILL), \
+            "a start after a kill failed: " + log.read_text()[-3000:]
         kills += process.returncode == -signal.SIGKILL
-    assert kills >= 3, "the run ended before it could be killed while saving"
+    assert kills >= 5, "the run ended before it could be killed while saving"
     run_recipe(*tiny(shared, tmp_path, "run.name=killed", *budget))
     assert eval_numbers(run) == eval_numbers(tmp_path / "whole")
     assert not [p.name for p in run.iterdir() if p.name.startswith(".")]
