@@ -367,7 +367,7 @@ def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
 
     from atnet_rl.agents import save_training_state
     from atnet_rl.config import load_config
-    from atnet_rl.replay import make_replay_buffer
+    from atnet_rl.replay import make_replay_buffer, save_buffer
 
     run = tmp_path / "run"
     run.mkdir()
@@ -386,7 +386,7 @@ def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
             "observation": observation, "action": torch.as_tensor(actions),
             "step_count": torch.arange(steps).unsqueeze(-1), ("next", "done"): done,
         }, batch_size=[steps]))
-    buffer.dumps(run / f"replay_buffer_{len(buffer)}")
+    save_buffer(buffer, run / f"replay_buffer_{len(buffer)}")  # as the recipe saves it
     log = [{"frames": 0, "reward": 0.0, "beads_in_target": episode.beads}
            for episode, _ in episodes]
     save_training_state(run / "checkpoint.pt", replay_buffer=f"replay_buffer_{len(buffer)}",

@@ -30,6 +30,7 @@ from atnet_rl.agents import (
     make_collector,
     strip_for_buffer,
 )
+from atnet_rl.agents.collectors import SYNC_TIMEOUT_ENV
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import (
     make_agent,
@@ -340,9 +341,13 @@ def test_pipelined_refuses_a_batch_not_asked_for_and_a_stored_batch_of_another_r
 
 def test_null_address_starts_a_local_cluster_rather_than_joining_one():
     # address=None would make ray.init join RAY_ADDRESS's cluster or one `ray start` runs here
-    assert RayCluster(None, 2).init_config() == {"address": "local", "num_cpus": 2,
-                                                 "include_dashboard": False}
-    assert RayCluster("10.0.0.1:6379", 2).init_config() == {"address": "10.0.0.1:6379"}
+    # and every worker of the job sets the weight sync's timeout (collector.ray.sync_timeout_s)
+    hook = {"env_vars": {SYNC_TIMEOUT_ENV: "90.0"},
+            "worker_process_setup_hook": "atnet_rl.agents.collectors.set_weight_sync_timeout"}
+    assert RayCluster(None, 2, sync_timeout_s=90.0).init_config() == {
+        "address": "local", "num_cpus": 2, "include_dashboard": False, "runtime_env": hook}
+    assert RayCluster("10.0.0.1:6379", 2, sync_timeout_s=90.0).init_config() == {
+        "address": "10.0.0.1:6379", "runtime_env": hook}
 
 
 # -- input checks: a clear error before any demo or network -----------------------------------
