@@ -46,6 +46,7 @@ from atnet_rl.agents import (
 from atnet_rl.agents.background_eval import EvaluationRequest, EvaluationSettings
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import (
+    evaluates_in_background,
     make_background_eval,
     make_buffer,
     make_cluster,
@@ -81,22 +82,39 @@ EVAL_SEED_OFFSET = 1_000_003  # start poses of the evaluations during training
 FINAL_EVAL_SEED_OFFSET = 2_000_003  # other start poses for the final evaluation
 
 
+def check_resume(cfg: DictConfig, checkpoint: TrainingCheckpoint) -> dict[str, Any] | None:
+    """The state of the run ``checkpoint`` holds, once checked to be one that ``cfg`` can
+    continue (a readable checkpoint naming a buffer of data inside its run directory, the same
+    population, an evaluation under way only where one can run); None for a new run. Reads only.
+    """
+    if not checkpoint.exists():
+        return None
+    stored = checkpoint.peek()
+    checkpoint.buffer_dir(stored)
+    stored_size = 1 + sum(key.startswith("learner_") for key in stored)
+    if stored_size != cfg.population.size:
+        raise ConfigError(f"{checkpoint.path} holds a population of {stored_size}, the config "
+                          f"asks for population.size={cfg.population.size}: use another "
+                          "run.name")
+    if stored.get("pending_evaluation") is not None and not evaluates_in_background(cfg):
+        raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in the "
+                          "background: resume with eval.background=true (and neither "
+                          "refresh.every_frames nor eval.select_cameras)")
+    return stored
+
+
 def train_ddpg(
     cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, run_dir: Path,
     dataset: Path | None = None, architecture: str = "atnet",
 ) -> dict[str, Any]:
     """Trains and evaluates one DDPG agent; resumes from ``run_dir/checkpoint.pt`` if present.
     ``dataset``: the demos a refresh trains on (``refresh.every_frames`` set)."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, run_dir / "config.yaml")
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
     checkpoint, progress, best = TrainingCheckpoint(run_dir), Progress(), BestActor()
     first_episode = 0
     ensemble = ensemble_sources(cfg)
     embedding_digest = "+".join(file_digest(p) for p in [embedding_checkpoint, *ensemble])
-    if checkpoint.exists():  # the episode count fixes the next episodes' seeds
-        stored = checkpoint.peek()
+    stored = check_resume(cfg, checkpoint)
+    if stored is not None:
         if stored.get("embedding_digest", embedding_digest) != embedding_digest:
             raise ConfigError(
                 f"{checkpoint.path} was trained with another embedding than {embedding_checkpoint}"
@@ -104,12 +122,13 @@ def train_ddpg(
                    else "")
                 + " (its states and rewards would not match): use another run.name"
             )
-        stored_size = 1 + sum(key.startswith("learner_") for key in stored)
-        if stored_size != cfg.population.size:
-            raise ConfigError(f"{checkpoint.path} holds a population of {stored_size}, the config "
-                              f"asks for population.size={cfg.population.size}: use another "
-                              "run.name")
-        first_episode = len(stored["progress"]["episodes"])
+        first_episode = len(stored["progress"]["episodes"])  # fixes the next episodes' seeds
+    # Accepted: only now is the run directory written (a refused resume leaves it as it was).
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint.clean()
+    save_config(cfg, run_dir / "config.yaml")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
     envs = make_envs(cfg, embedding_checkpoint, expert, first_episode, ensemble)
     net, train_env, eval_env = envs.net, envs.train, envs.eval
     refresh = make_refresh(cfg, envs, expert, dataset, ROOT / cfg.embedding.config_dir,
@@ -135,10 +154,6 @@ def train_ddpg(
         population.collect_with(population.member_of_batch(progress.frames // frames_per_batch))
         pending = state.get("pending_evaluation")
         if pending is not None:  # due before the checkpoint, its result not yet kept
-            if background is None:
-                raise ConfigError(f"{checkpoint.path} holds an evaluation that was running in "
-                                  "the background: resume with eval.background=true (and "
-                                  "neither refresh.every_frames nor eval.select_cameras)")
             background.submit(EvaluationRequest.from_state_dict(pending))
         print(f"{run_dir}: resuming from {checkpoint.path} at {progress.frames} frames")
     logger = RunLogger(run_dir, project=cfg.logger.project, config=to_dict(cfg),
@@ -312,6 +327,10 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     cfg = load_config(config_path, list(overrides), schema=DDPGConfig)
     architectures = ["atnet", "tcn"] if cfg.compare else [cfg.embedding.architecture]
     user_video = check_inputs(cfg, architectures)
+    base = Path(cfg.run.root) / cfg.run.name
+    run_dirs = {name: base / name if cfg.compare else base for name in architectures}
+    for run_dir in run_dirs.values():  # a run that cannot resume stops before any work
+        check_resume(cfg, TrainingCheckpoint(run_dir))
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     stages, started = StageTimer(), time.perf_counter()
@@ -325,14 +344,12 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
         demo_seeds |= dataset_seeds(dataset)
     with stages.stage("expert"):
         expert = ensure_expert(cfg, demo_seeds, user_video)
-    base = Path(cfg.run.root) / cfg.run.name
     runs = {}
     for name in architectures:
         with stages.stage(f"embedding_{name}"):
             embedding = ensure_embedding(cfg, name, dataset, ROOT / cfg.embedding.config_dir)
         with stages.stage(f"ddpg_{name}"):
-            runs[name] = train_ddpg(cfg, embedding, expert, base / name if cfg.compare else base,
-                                    dataset, name)
+            runs[name] = train_ddpg(cfg, embedding, expert, run_dirs[name], dataset, name)
     result: dict[str, Any] = {"runs": runs, "stages": stages.seconds}
     if cfg.compare:
         result["comparison"] = write_comparison(base, runs, cfg.logger.reward_window)

@@ -30,6 +30,7 @@ from atnet_rl.agents import (
     make_collector,
     strip_for_buffer,
 )
+from atnet_rl.agents.collectors import SYNC_TIMEOUT_ENV
 from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.factories import (
     make_agent,
@@ -223,10 +224,23 @@ def test_ray_backend_on_a_local_cluster(shared, tmp_path):
     serves the weight check in this process, then the recipe joins it by its address."""
     import ray
 
-    collector, *agent = collector_of(shared, "ray", "collector.ray.num_cpus=4")
+    collector, *agent = collector_of(shared, "ray", "collector.ray.num_cpus=4",
+                                     "collector.ray.sync_timeout_s=321")
     try:
         check_workers_follow_the_learner(collector, *agent)
+        # every worker process waits as long as the key says (TorchRL's own is 60 s)
+        in_worker = ray.remote(lambda: __import__("torchrl.weight_update._ray", fromlist=["_"])
+                               ._DIST_TIMEOUT.total_seconds())
+        assert ray.get(in_worker.remote()) == 321.0
         address = ray.get_runtime_context().gcs_address
+        late = run_recipe(*tiny(shared, tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
+                                f"collector.ray.address={address}", "run.name=late",
+                                "collector.ray.sync_timeout_s=0.001"), check=False)
+        assert late.returncode == 2, late.stderr[-3000:]
+        assert late.stderr.splitlines()[-1].startswith(
+            "ddpg_pour.py: error: the Ray weight sync timed out after "
+            "collector.ray.sync_timeout_s=0.001 s (a busy machine or cluster starts its actors "
+            "slowly): raise collector.ray.sync_timeout_s")
         out = run_recipe(*tiny(shared, tmp_path, "collector.backend=ray", *TWO_COLLECTORS,
                                f"collector.ray.address={address}", "run.name=ray"))
     finally:
@@ -327,9 +341,13 @@ def test_pipelined_refuses_a_batch_not_asked_for_and_a_stored_batch_of_another_r
 
 def test_null_address_starts_a_local_cluster_rather_than_joining_one():
     # address=None would make ray.init join RAY_ADDRESS's cluster or one `ray start` runs here
-    assert RayCluster(None, 2).init_config() == {"address": "local", "num_cpus": 2,
-                                                 "include_dashboard": False}
-    assert RayCluster("10.0.0.1:6379", 2).init_config() == {"address": "10.0.0.1:6379"}
+    # and every worker of the job sets the weight sync's timeout (collector.ray.sync_timeout_s)
+    hook = {"env_vars": {SYNC_TIMEOUT_ENV: "90.0"},
+            "worker_process_setup_hook": "atnet_rl.agents.collectors.set_weight_sync_timeout"}
+    assert RayCluster(None, 2, sync_timeout_s=90.0).init_config() == {
+        "address": "local", "num_cpus": 2, "include_dashboard": False, "runtime_env": hook}
+    assert RayCluster("10.0.0.1:6379", 2, sync_timeout_s=90.0).init_config() == {
+        "address": "10.0.0.1:6379", "runtime_env": hook}
 
 
 # -- input checks: a clear error before any demo or network -----------------------------------
