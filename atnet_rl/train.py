@@ -45,7 +45,7 @@ from omegaconf import DictConfig
 from torch.nn.parallel import DistributedDataParallel
 from tqdm.auto import tqdm
 
-from atnet_rl.config import ConfigError, load_config, save_config, to_dict
+from atnet_rl.config import ConfigError, MissingFileError, load_config, save_config, to_dict
 from atnet_rl.data import MultiViewVideos, TimeContrastiveSampler, open_split
 from atnet_rl.distributed import Distributed, resolve_device, setup_distributed
 from atnet_rl.evaluation import ComparisonResult, compare_runs, embed_dataset
@@ -179,12 +179,12 @@ class EmbeddingTrainer:
         its demos' seeds and cameras are the fine-tuned net's too (an expert video must be none
         of them)."""
         if not path.is_file():
-            raise FileNotFoundError(f"train.init_from={path} does not exist")
+            raise MissingFileError(f"train.init_from={path} does not exist")
         checkpoint = read_checkpoint(path)
         differences = config_differences(checkpoint["config"], self.net.config)
         if checkpoint["architecture"] != self.net.architecture or differences:
             found = [f"architecture {checkpoint['architecture']} != {self.net.architecture}"]
-            raise ValueError(
+            raise ConfigError(
                 f"train.init_from={path} holds another net than the config asks for: "
                 + "; ".join(differences or found)
             )

@@ -177,8 +177,7 @@ collector:
     num_cpus: null          # CPUs of that local cluster (null: all of this machine's); each collector actor
                             # reserves num_workers of them
     sync_timeout_s: 600     # seconds the learner and the actors wait for each other in the weight sync (joining
-                            # it while the actors start, and each transfer); TorchRL's own 60 s ran out with two
-                            # runs sharing two cores: raise it on a busy machine or cluster
+                            # it while the actors start, and each transfer); raise it on a busy machine or cluster
 
 optim:
   lr_actor: 3.0e-4          # Adam learning rate of the actor
