@@ -68,9 +68,14 @@ def check_data_dir(directory: str | os.PathLike, inside: str | os.PathLike) -> P
         for name in files:
             path = Path(folder, name)
             if path.suffix not in DATA_SUFFIXES:
+                # TorchRL's dumps writes prefetch.pkl (an empty queue for our buffers): runs
+                # saved before save_buffer have one, and their owner may delete it
+                earlier = (" (a buffer saved by an earlier version writes one: delete it if "
+                           "you made this run yourself)" if name == _PREFETCH_FILE else "")
                 raise UnsafeDataError(
                     f"{path}: not a data file (only {' and '.join(DATA_SUFFIXES)} files are "
-                    "read here; a pickle is never loaded, since unpickling can run any code)")
+                    "read here; a pickle is never loaded, since unpickling can run any code)"
+                    + earlier)
             if name == "meta.json":
                 _check_memmap_meta(path)
     return resolved
