@@ -567,14 +567,17 @@ def main(argv: list[str] | None = None) -> dict:
     beads = np.array([e.beads for e in episodes]).reshape(len(groups), args.episodes)
 
     scorers: dict[str, Callable[[Episode], np.ndarray]] = {}
-    scored_by: dict[str, ATNetEmbedding] = {}
+    scored_by: dict[str, str] = {}  # scorer -> the checkpoint whose embedding it scores with
+    # one alignment error per embedding, whatever the windows: the same frames, the same nets
+    cross_view = {path: cross_view_alignment_error(by_group["expert"], embedding)
+                  for path, embedding in embeddings.items()}
     for w in dict.fromkeys(args.windows):
         tag = f" (window {w})" if w else ""
         for path, embedding in embeddings.items():
             reward = make_reward(embedding_target(reference, embedding, views), window=w)
             scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
                 e.pixels, emb, r, e.views)
-            scored_by[path + tag] = embedding
+            scored_by[path + tag] = path
         if args.worst_case:
             members = [scorers[path + tag] for path in embeddings]
             scorers[WORST_CASE + tag] = lambda e, m=members: np.min([f(e) for f in m], axis=0)
@@ -600,8 +603,7 @@ def main(argv: list[str] | None = None) -> dict:
                          **score(per_step.sum(-1), beads, groups)}
         report(name, results[name])
         if name in scored_by:  # one embedding's scorer: its own cross-view alignment error
-            embedding = scored_by[name]
-            error = cross_view_alignment_error(by_group["expert"], embedding)
+            error = cross_view[scored_by[name]]
             results[name]["cross_view_alignment_error"] = error
             print(f"  alignment error {args.camera} -> {filmed_by or args.camera} on the "
                   f"{args.episodes} expert pours: {error:.2%}")
