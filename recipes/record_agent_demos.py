@@ -14,6 +14,8 @@ Examples:
     python recipes/record_agent_demos.py runs/ddpg_pour/default   # 48, into runs/datasets/ddpg_pour
     python recipes/record_agent_demos.py runs/ddpg_pour/default --dataset runs/datasets/r1 --count 8
     python recipes/record_agent_demos.py runs/ddpg_pour/default --pours 12 --near-pours 8
+    python recipes/record_agent_demos.py runs/ddpg_pour/x7 --dataset runs/datasets/mv3 \
+        --third-person-views 3
 """
 
 from __future__ import annotations
@@ -45,11 +47,15 @@ def main(argv: list[str]) -> list[Path]:
                              "than a pour")
     parser.add_argument("--prefix", default="agent",
                         help="demo names <prefix>_<i>; one prefix per run whose episodes you add")
+    parser.add_argument("--third-person-views", type=int, default=1,
+                        help="seen third-person cameras per demo, besides the first-person one "
+                             "(for a multi-view embedding, as make_demos' third_person_views)")
     args = parser.parse_args(argv)
     by_outcome = args.pours > 0 or args.near_pours > 0
     count = 48 if args.count is None and not by_outcome else args.count
     written = record_agent_demos(args.run, args.dataset, count, prefix=args.prefix,
-                                 pours=args.pours, near_pours=args.near_pours)
+                                 pours=args.pours, near_pours=args.near_pours,
+                                 third_person_views=args.third_person_views)
     print(f"{len(written)} agent demos -> {Path(args.dataset) / 'train'}")
     return written
 

@@ -58,7 +58,7 @@ from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.replay import UnsafeDataError, load_buffer, make_replay_buffer
 from atnet_rl.train import load_embedding_config
 from envs.cameras import SEEN_CAMERAS
-from envs.recording import camera_specs, replay_rollout
+from envs.recording import camera_specs, demo_cameras, replay_rollout
 from envs.scene import EARLIER_RENDERING, rendering
 
 RENDERING = rendering()
@@ -912,6 +912,16 @@ def test_agent_demos_replay_a_runs_own_episodes(shared, tmp_path):
     other = record_agent_demos(run, tmp_path / "data", 1, prefix="r1_agent", progress=False)
     assert [p.name for p in other] == ["r1_agent_0000"]
     assert len(MultiViewVideos(tmp_path / "data", "train", image_size=32)) == 3
+    # several third-person views each, the first one round-robin as with one view
+    views = record_agent_demos(run, tmp_path / "views", 2, progress=False, third_person_views=3)
+    viewed = MultiViewVideos(tmp_path / "views", "train", image_size=32)
+    assert [viewed.num_views(k) for k in range(2)] == [4, 4]
+    view_metas = [json.loads((p / "meta.json").read_text()) for p in views]
+    assert [m["cameras"] for m in view_metas] == [list(demo_cameras(SEEN_CAMERAS, k, 3))
+                                                  for k in range(2)]
+    assert [m["beads_in_target"] for m in view_metas] == [m["beads_in_target"] for m in metas]
+    with pytest.raises(ValueError, match="third_person_views must be in 1..12, got 0"):
+        record_agent_demos(run, tmp_path / "none", 1, progress=False, third_person_views=0)
     interleaved = tmp_path / "interleaved"
     interleaved.mkdir()
     cfg.collector.num_workers = 2

@@ -34,8 +34,8 @@ from tqdm import tqdm
 from atnet_rl.agents.ddpg import TrainingCheckpoint
 from atnet_rl.agents.expert_video import expert_scene_seed
 from atnet_rl.transforms import TimeFeature
-from envs.cameras import FIRST_PERSON, SEEN_CAMERAS
-from envs.recording import replay_rollout
+from envs.cameras import SEEN_CAMERAS
+from envs.recording import demo_cameras, replay_rollout
 
 AGENT_DEMO_PREFIX = "agent"
 JOINT_TOLERANCE = 1e-4  # rad: a replay that leaves the buffer's joint angles by more is refused
@@ -177,6 +177,7 @@ def record_agent_demos(
     progress: bool = True,
     pours: int = 0,
     near_pours: int = 0,
+    third_person_views: int = 1,
 ) -> list[Path]:
     """Replay training episodes of a run as demos ``<dataset_root>/train/<prefix>_<i>`` (another
     ``prefix`` per run keeps the demos of several runs apart: a demo already at a name is
@@ -185,15 +186,18 @@ def record_agent_demos(
     The episodes (:func:`choose_episodes`) are of the run's learning (the uniformly random first
     ``collector.init_random_frames`` left out): ``count`` spread evenly over it, or ``pours`` and
     ``near_pours`` by the fraction of beads they put in the target (a pour: at least the run's
-    ``eval.success_threshold``). Demo ``i`` is seen by the first-person camera and seen
-    third-person camera ``i`` round-robin, like the dataset's play demos. meta.json holds
+    ``eval.success_threshold``). Demo ``i`` is seen by the first-person camera and
+    ``third_person_views`` seen third-person cameras (``envs.recording.demo_cameras``: the first
+    ``i`` round-robin, like the dataset's play demos, the others drawn), so that a multi-view
+    embedding learns the agent's states across views too. meta.json holds
     ``play`` (true), ``play_kind`` (``"agent"``), ``agent_run``, ``agent_episode``, and the keys
     of ``envs.recording.replay_rollout``, whose ``success`` (beads and an upright target, the
     recording's rule) is what ``data.align_successes`` reads.
 
     Raises:
         ValueError: the episode numbers are not as :func:`choose_episodes` needs them, ``prefix``
-            is not a plain name, or the run has fewer such episodes.
+            is not a plain name, ``third_person_views`` is not in 1..12, or the run has fewer
+            such episodes.
         RuntimeError: a replay does not reproduce the run's joint angles or beads (the env's code
             changed).
     """
@@ -201,6 +205,10 @@ def record_agent_demos(
 
     if not prefix or Path(prefix).name != prefix:
         raise ValueError(f"prefix must be a plain file name, got {prefix!r}")
+    if isinstance(third_person_views, bool) or not isinstance(third_person_views, int) \
+            or not 1 <= third_person_views <= len(SEEN_CAMERAS):
+        raise ValueError(f"third_person_views must be in 1..{len(SEEN_CAMERAS)}, got "
+                         f"{third_person_views!r}")
     cfg, episodes = run_episodes(run_dir)
     random_episodes = -(-cfg.collector.init_random_frames // cfg.env.max_episode_steps)
     learning = [e for e in episodes if e.index >= random_episodes]
@@ -212,7 +220,7 @@ def record_agent_demos(
     layout_seed = expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
     written = []
     for i, episode in enumerate(tqdm(chosen, desc="agent demos", disable=not progress)):
-        cameras = [FIRST_PERSON[0], SEEN_CAMERAS[i % len(SEEN_CAMERAS)]]
+        cameras = list(demo_cameras(SEEN_CAMERAS, i, third_person_views))
         rollout = replay_rollout(episode.seed, episode.actions, cameras, layout_seed=layout_seed,
                                  image_size=cfg.env.image_size, num_beads=cfg.env.num_beads)
         error = np.abs(rollout.joints[: len(episode.actions)] - episode.joint_pos).max()
