@@ -53,9 +53,12 @@ def main(argv: list[str]) -> list[Path]:
     args = parser.parse_args(argv)
     by_outcome = args.pours > 0 or args.near_pours > 0
     count = 48 if args.count is None and not by_outcome else args.count
-    written = record_agent_demos(args.run, args.dataset, count, prefix=args.prefix,
-                                 pours=args.pours, near_pours=args.near_pours,
-                                 third_person_views=args.third_person_views)
+    try:
+        written = record_agent_demos(args.run, args.dataset, count, prefix=args.prefix,
+                                     pours=args.pours, near_pours=args.near_pours,
+                                     third_person_views=args.third_person_views)
+    except (FileNotFoundError, ValueError) as error:  # a run or a number that cannot work
+        parser.error(" ".join(str(error).split()))
     print(f"{len(written)} agent demos -> {Path(args.dataset) / 'train'}")
     return written
 

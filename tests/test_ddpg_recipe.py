@@ -463,6 +463,18 @@ def test_the_key_value_recipes_answer_help(recipe, config):
     assert (ROOT / config).is_file()
 
 
+def test_record_agent_demos_refuses_a_missing_run_in_one_line(tmp_path):
+    refused = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "record_agent_demos.py"), str(tmp_path / "none"),
+         "--dataset", str(tmp_path / "data")], capture_output=True, text=True, cwd=ROOT,
+        timeout=120)
+    assert refused.returncode == 2
+    assert refused.stderr.splitlines()[-1] == (
+        f"record_agent_demos.py: error: {tmp_path / 'none'} holds no config.yaml: not a "
+        "ddpg_pour run directory")
+    assert not (tmp_path / "data").exists()
+
+
 def test_a_wrong_key_ends_the_recipe_with_its_message_not_a_traceback(tmp_path):
     refused = run_recipe(*tiny(tmp_path, tmp_path), "collector.total_framez=3", check=False)
     assert refused.returncode == 2
