@@ -31,8 +31,10 @@ from atnet_rl.nets.checkpoint import read_checkpoint
 SHIPPED = {"atnet": "atnet_pour_64px.pt"}
 SHIPPED_ENSEMBLE = ("atnet_pour_64px_outcomes.pt", "atnet_pour_64px_agents_r2.pt")
 # Each of them fine-tuned from its own weights on the same episodes seen by three third-person
-# cameras each (``third_person_views=3``): for an expert filmed from another camera than the
-# agent's, whose distance to the agent's frames the one-view training leaves large.
+# cameras each (``third_person_views=3``), then again with the training episodes of DDPG runs on
+# cross-view rewards added, seen the same way (``record_agent_demos.py --third-person-views 3``):
+# for an expert filmed from another camera than the agent's, whose distance to the agent's frames
+# the one-view training leaves large, and whose states those agents found to game.
 MULTI_VIEW = {
     "atnet_pour_64px.pt": "atnet_pour_64px_mv3.pt",
     "atnet_pour_64px_outcomes.pt": "atnet_pour_64px_outcomes_mv3.pt",
