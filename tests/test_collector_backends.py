@@ -43,7 +43,7 @@ from atnet_rl.agents.stages import check_inputs, dataset_seeds, ensure_embedding
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.files import torch_save
 from atnet_rl.nets import ATNet
-from atnet_rl.transforms import ATNetEmbedding
+from atnet_rl.transforms import ATNetEmbedding, FusedEmbedding
 
 BATCH = 2 * STEPS
 TWO_COLLECTORS = ("collector.num_collectors=2", f"collector.frames_per_batch={BATCH}",
@@ -173,11 +173,18 @@ def test_a_collector_process_pays_the_reward_ensembles_worst_case(shared, tmp_pa
     worker = rewards_of(pickle.loads(pickle.dumps(envs["multi_sync"].train[0]))(), actions)
     assert torch.equal(worker, single)
     alone = rewards_of(plain, actions)
-    assert (worker <= alone).all() and (worker < alone).any()
+    # at most the run's alone, up to the fused forward's float rounding (env.fuse_embeddings),
+    # which the normalisation by this small untrained net's expert step distance magnifies
+    torch.testing.assert_close(torch.minimum(worker, alone), worker, rtol=1e-4, atol=1e-4)
+    assert (worker < alone - 1e-3).any()
 
 
-def embeddings_of(env) -> list[ATNetEmbedding]:
-    return [t for t in env.transform if isinstance(t, ATNetEmbedding)]
+def embeddings_of(env) -> list[ATNetEmbedding | FusedEmbedding]:
+    return [t for t in env.transform if isinstance(t, ATNetEmbedding | FusedEmbedding)]
+
+
+def networks_in(transform: ATNetEmbedding | FusedEmbedding) -> int:
+    return transform.model.num_nets if isinstance(transform, FusedEmbedding) else 1
 
 
 def test_every_embedding_network_runs_on_the_configured_device(shared, tmp_path):
@@ -195,8 +202,10 @@ def test_every_embedding_network_runs_on_the_configured_device(shared, tmp_path)
     elsewhere = envs.eval_factory()
     for env in (envs.train, envs.eval, elsewhere):
         transforms = embeddings_of(env)
-        assert len(transforms) == 2 and all(t.device == expected for t in transforms)
-        assert all(p.device == expected for t in transforms for p in t.model.parameters())
+        assert sum(map(networks_in, transforms)) == 2
+        assert all(t.device == expected for t in transforms)
+        assert all(p.device == expected for t in transforms
+                   for p in (*t.model.parameters(), *t.model.buffers()))
     assert envs.eval_factory.keywords["device"] == str(expected)
     (here, _), = envs.eval_factory.keywords["reward_ensemble"]
     assert here is not embeddings_of(envs.eval)[0].model

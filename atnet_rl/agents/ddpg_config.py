@@ -44,6 +44,7 @@ class EnvConfig:
     layout: str = MISSING
     terminate_on_failure: bool = MISSING
     embedding_device: str = MISSING
+    fuse_embeddings: bool = MISSING
 
 
 @dataclass

@@ -104,6 +104,7 @@ def make_envs(
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize, reward_cameras=cameras,
         reward_ensemble=make_reward_ensemble(ensemble, expert, device),
+        fuse_embeddings=cfg.env.fuse_embeddings,
     )
     # The other processes' factories get the ensemble's nets on the CPU (they are pickled,
     # and each process moves its own copy to the device).

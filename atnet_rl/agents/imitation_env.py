@@ -17,7 +17,8 @@ One env step, in order::
       ExpertAlignmentReward,   "reward" = -||x(t) - X_expert(t)||, x the reward source's entry
                                [WorstCaseReward of it and one per reward_ensemble member, each
                                member's embedding made by its own ATNetEmbedding before the
-                               state's; min_k R^k_t]
+                               state's, or all of them by one FusedEmbedding (fuse_embeddings);
+                               min_k R^k_t]
       CatTensors,              (embedding, joint_pos, joint_vel[, time_feature]) -> "observation"
       RewardSum))              "episode_reward"
 
@@ -63,9 +64,11 @@ from torchrl.envs.gym_like import default_info_dict_reader
 
 from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
 from atnet_rl.nets import EmbeddingNet, check_image_size, load_embedding_net
+from atnet_rl.nets.fused import fusable
 from atnet_rl.transforms import (
     ATNetEmbedding,
     ExpertAlignmentReward,
+    FusedEmbedding,
     TimeFeature,
     WorstCaseReward,
 )
@@ -238,6 +241,7 @@ def make_pour_env(
     reward_net: EmbeddingNet | None = None,
     reward_ensemble: tuple[tuple[EmbeddingNet, AlignmentTarget], ...] = (),
     extra_cameras: tuple[str, ...] = (),
+    fuse_embeddings: bool = False,
 ) -> TransformedEnv:
     """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
 
@@ -275,6 +279,11 @@ def make_pour_env(
             recipe's ``reward.ensemble``). Their entries do not leave the env.
         extra_cameras (tuple of str): cameras rendered into ``pixels_<camera>`` each step and
             passed through unembedded (the refresh's second view).
+        fuse_embeddings (bool): with a ``reward_ensemble``, embed each frame with the state's
+            network and the members' in one forward (:class:`~atnet_rl.transforms.FusedEmbedding`)
+            where they are fusable (:func:`~atnet_rl.nets.fused.fusable`) and ``embedding`` is a
+            plain one (one in key, no attention maps, not fine-tuned); otherwise, and by
+            default, one transform per network.
 
     Raises:
         atnet_rl.nets.ImageSizeError: the embedding network's image size is not the camera's.
@@ -328,9 +337,16 @@ def make_pour_env(
     # the other networks run where the state's does
     refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True,
                                 device=embedding.device)] if reward_net is not None else []
-    members = [ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True,
-                              device=embedding.device)
-               for net, member in reward_ensemble]
+    nets = [embedding.model, *[net for net, _ in reward_ensemble]]
+    if fuse_embeddings and reward_ensemble and fusable(nets) and len(embedding.in_keys) == 1 \
+            and not embedding.attention_keys and not embedding.fine_tune:
+        embeddings = [FusedEmbedding(nets, in_key=embedding.in_keys[0],
+                                     out_keys=[*embedding.embedding_keys, *member_keys],
+                                     keep_pixels=embedding.keep_pixels, device=embedding.device)]
+    else:
+        embeddings = [*[ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True,
+                                       device=embedding.device)
+                        for net, member in reward_ensemble], embedding]
     rule = dict(scale=reward_scale, window=reward_window, normalize=reward_normalize)
     reward = ExpertAlignmentReward(target.trajectory, in_key=target.key, weights=target.weights,
                                    **rule)
@@ -342,8 +358,7 @@ def make_pour_env(
         InitTracker(),
         StepCounter(max_episode_steps),
         *refreshed,
-        *members,
-        embedding,
+        *embeddings,
         *views,
         *([TimeFeature(max_episode_steps, out_key=TIME_KEY, frequencies=time_frequencies)]
           if time_feature else []),

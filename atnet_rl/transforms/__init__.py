@@ -7,7 +7,8 @@ from atnet_rl.transforms.expert_reward import (
     WorstCaseReward,
     embed_trajectory,
 )
+from atnet_rl.transforms.fused_embedding import FusedEmbedding
 from atnet_rl.transforms.time_feature import TimeFeature
 
-__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "TimeFeature", "WorstCaseReward",
-           "embed_trajectory"]
+__all__ = ["ATNetEmbedding", "ExpertAlignmentReward", "FusedEmbedding", "TimeFeature",
+           "WorstCaseReward", "embed_trajectory"]

@@ -155,25 +155,8 @@ class ATNetEmbedding(Transform):
         return {level: maps[level].shape[1:] for level in self.attention_keys}
 
     def _preprocess(self, frames: torch.Tensor, key: NestedKey) -> torch.Tensor:
-        if frames.dtype != torch.uint8 or frames.ndim < 3 or frames.shape[-1] != 3:
-            raise ValueError(
-                f"{type(self).__name__}: entry {key!r} must be uint8 [..., H, W, 3]; got dtype "
-                f"{frames.dtype}, shape {tuple(frames.shape)}"
-            )
-        images = frames.reshape(-1, *frames.shape[-3:]).permute(0, 3, 1, 2)
-        if self._pinned_device is not None:
-            images = images.to(self._pinned_device, non_blocking=True)
-        # contiguous() first: the conversion then writes NCHW directly, which is what convs want.
-        images = images.contiguous().float().mul_(1.0 / 255.0)
-        if images.shape[-2:] != (self.image_size, self.image_size):
-            images = F.interpolate(
-                images,
-                size=(self.image_size, self.image_size),
-                mode="bilinear",
-                align_corners=False,
-                antialias=True,
-            ).clamp_(0.0, 1.0)  # the filter's rounding lands a few values just above 1
-        return images
+        return frames_to_images(frames, self.image_size, self._pinned_device,
+                                f"{type(self).__name__}: entry {key!r}")
 
     def _embed(
         self, frames: torch.Tensor, key: NestedKey, with_attention: bool
@@ -224,20 +207,7 @@ class ATNetEmbedding(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Embeds a replay-buffer sample: ``in_keys`` at the root and under ``"next"``."""
-        found = False
-        for sub in (tensordict, tensordict.get("next", None)):
-            if not isinstance(sub, TensorDictBase):
-                continue
-            keys = sub.keys(True, True)
-            if any(key in keys for key in self.in_keys):
-                self._call(sub)
-                found = True
-        if not found:
-            raise KeyError(
-                f"{type(self).__name__}: none of {self.in_keys} found at the root or under "
-                f"'next'; keys present: {sorted(map(str, tensordict.keys(True, True)))}"
-            )
-        return tensordict
+        return embed_sample(self, tensordict)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec = observation_spec.clone()
@@ -275,3 +245,48 @@ class ATNetEmbedding(Transform):
             f"out_keys={self.out_keys}, image_size={self.image_size}, "
             f"embedding_dim={self.embedding_dim}, fine_tune={self.fine_tune})"
         )
+
+
+def frames_to_images(frames: torch.Tensor, image_size: int, device: torch.device | None,
+                     what: str) -> torch.Tensor:
+    """uint8 frames ``[*batch, H, W, 3]`` -> float ``[B, 3, image_size, image_size]`` in [0, 1]
+    on ``device`` (``None``: where the frames are), as :class:`ATNetEmbedding` feeds its network;
+    ``what`` names the entry in the error."""
+    if frames.dtype != torch.uint8 or frames.ndim < 3 or frames.shape[-1] != 3:
+        raise ValueError(
+            f"{what} must be uint8 [..., H, W, 3]; got dtype {frames.dtype}, shape "
+            f"{tuple(frames.shape)}"
+        )
+    images = frames.reshape(-1, *frames.shape[-3:]).permute(0, 3, 1, 2)
+    if device is not None:
+        images = images.to(device, non_blocking=True)
+    # contiguous() first: the conversion then writes NCHW directly, which is what convs want.
+    images = images.contiguous().float().mul_(1.0 / 255.0)
+    if images.shape[-2:] != (image_size, image_size):
+        images = F.interpolate(
+            images,
+            size=(image_size, image_size),
+            mode="bilinear",
+            align_corners=False,
+            antialias=True,
+        ).clamp_(0.0, 1.0)  # the filter's rounding lands a few values just above 1
+    return images
+
+
+def embed_sample(transform: Transform, tensordict: TensorDictBase) -> TensorDictBase:
+    """Runs ``transform._call`` on a replay-buffer sample wherever its ``in_keys`` are: at the
+    root and under ``"next"``."""
+    found = False
+    for sub in (tensordict, tensordict.get("next", None)):
+        if not isinstance(sub, TensorDictBase):
+            continue
+        keys = sub.keys(True, True)
+        if any(key in keys for key in transform.in_keys):
+            transform._call(sub)
+            found = True
+    if not found:
+        raise KeyError(
+            f"{type(transform).__name__}: none of {transform.in_keys} found at the root or under "
+            f"'next'; keys present: {sorted(map(str, tensordict.keys(True, True)))}"
+        )
+    return tensordict

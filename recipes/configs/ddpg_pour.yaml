@@ -29,6 +29,10 @@ env:
                             # evaluations, in every process): cpu | cuda | cuda:N | auto (cuda when
                             # available). The learner stays on the CPU: its small MLPs are bound by
                             # per-update overhead, not arithmetic. Other devices give other bits
+  fuse_embeddings: true     # true: the state's network and the reward ensemble's members (AT-Nets of one
+                            # architecture) embed each frame in one forward (grouped convolutions, batch
+                            # norm folded in): the same embeddings up to float rounding; false: one
+                            # network after the other
 
 state:
   time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
