@@ -209,6 +209,7 @@ class EvalConfig:
     episodes: int = MISSING
     every_frames: int = MISSING
     background: bool = MISSING
+    batched: bool = MISSING
     keep_best: bool = MISSING
     select_cameras: list[str] = MISSING
     final_episodes: int = MISSING

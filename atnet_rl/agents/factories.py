@@ -82,6 +82,10 @@ def make_envs(
     With ``ensemble`` (the members ``stages.ensemble_sources`` names), both envs pay the worst
     case of the net's reward and each member's (:func:`make_reward_ensemble`).
 
+    With ``eval.batched`` the eval env (and ``eval_factory``'s) is a batched env of
+    ``eval.episodes`` pour worlds in one process (:func:`~atnet_rl.agents.evaluate_policy`
+    steps an evaluation's episodes together).
+
     Every embedding network runs on ``env.embedding_device`` (the expert video's embedding
     included), in this process and in the collector and evaluation processes; the agent's
     state and reward come back to the CPU, where the learner is.
@@ -127,12 +131,14 @@ def make_envs(
                 num_threads=cfg.num_threads, num_workers=workers, **elsewhere)
             for i in range(collectors)
         ]
+    # eval.batched: one pour world per episode of an evaluation, stepped together
+    batch = dict(num_workers=cfg.eval.episodes, serial_workers=True) if cfg.eval.batched else {}
     eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True, device=device), target,
                              reward_net=reward_net, extra_cameras=tuple(cfg.eval.select_cameras),
-                             **common)
+                             **batch, **common)
     eval_factory = None if refresh else functools.partial(
         make_worker_env, net.checkpoint(), target, seed=None, num_threads=cfg.num_threads,
-        **elsewhere)
+        **batch, **elsewhere)
     return Envs(net, train_env, eval_env, reward_net, eval_factory)
 
 

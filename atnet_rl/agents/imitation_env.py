@@ -57,6 +57,7 @@ from torchrl.envs import (
     InitTracker,
     ParallelEnv,
     RewardSum,
+    SerialEnv,
     StepCounter,
     TransformedEnv,
 )
@@ -242,6 +243,7 @@ def make_pour_env(
     reward_ensemble: tuple[tuple[EmbeddingNet, AlignmentTarget], ...] = (),
     extra_cameras: tuple[str, ...] = (),
     fuse_embeddings: bool = False,
+    serial_workers: bool = False,
 ) -> TransformedEnv:
     """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
 
@@ -284,6 +286,10 @@ def make_pour_env(
             where they are fusable (:func:`~atnet_rl.nets.fused.fusable`) and ``embedding`` is a
             plain one (one in key, no attention maps, not fine-tuned); otherwise, and by
             default, one transform per network.
+        serial_workers (bool): the ``num_workers`` pour worlds as a
+            :class:`~torchrl.envs.SerialEnv` in this process instead of worker processes: the
+            batched evaluation's env (:func:`~atnet_rl.agents.evaluate_policy`), whose episodes
+            step together so that the networks run at batch size ``num_workers``.
 
     Raises:
         atnet_rl.nets.ImageSizeError: the embedding network's image size is not the camera's.
@@ -324,7 +330,8 @@ def make_pour_env(
     if num_workers == 1:
         base = make(seed=seeds[0])
     else:
-        base = ParallelEnv(num_workers, make, create_env_kwargs=[{"seed": s} for s in seeds])
+        batched = SerialEnv if serial_workers else ParallelEnv
+        base = batched(num_workers, make, create_env_kwargs=[{"seed": s} for s in seeds])
     pixel_keys = [view_keys(c)[0] for c in reward_cameras]
     embedding_keys = [view_keys(c)[1] for c in reward_cameras]
     views = [

@@ -116,9 +116,17 @@ def evaluate_policy(
 ) -> EvaluationResult:
     """Runs ``episodes`` rollouts with the deterministic (noise-free) ``actor``.
 
+    An unbatched env runs them one after the other. A batched one, ``batch_size [n]`` (a
+    :class:`~torchrl.envs.SerialEnv` of ``n`` pour worlds, ``make_pour_env(...,
+    serial_workers=True)``), runs ``n`` at a time, its networks at batch size ``n``, and gives
+    the numbers of the unbatched env with the same ``seed`` up to float rounding: with a seed,
+    sub-env ``i`` of round ``r`` starts where episode ``r * n + i`` of the unbatched evaluation
+    does (:func:`serial_episode_seed`). Each episode ends at its first done; the last round's
+    sub-envs past ``episodes`` run too, unused.
+
     Args:
-        env (EnvBase): an unbatched pour env with ``"beads_in_target"`` and ``"joint_pos"`` in
-            its step output (and ``pixels_key`` when ``keep_frames``).
+        env (EnvBase): a pour env, unbatched or batched as above, with ``"beads_in_target"`` and
+            ``"joint_pos"`` in its step output (and ``pixels_key`` when ``keep_frames``).
         actor (nn.Module): the policy; exploration modules inside it are switched off by
             ``ExplorationType.DETERMINISTIC``.
         episodes (int): number of rollouts.
@@ -141,20 +149,28 @@ def evaluate_policy(
     returns, beads, distances, frames = [], [], [], None
     scorers = dict(scorers or {})
     view_returns: dict[str, list[float]] = {name: [] for name in scorers}
-    if seed is not None:
-        env.set_seed(seed)
+
+    def record(rollout: TensorDictBase) -> None:
+        """Keeps the numbers of one episode's rollout ``[T]``."""
+        nonlocal frames
+        returns.append(float(rollout["next", "reward"].sum()))
+        beads.append(float(rollout["next", "beads_in_target"][-1]))
+        for name, scorer in scorers.items():
+            view_returns[name].append(scorer(rollout))
+        if expert_joint_pos is not None:
+            joints = _trajectory(rollout, "joint_pos").numpy()
+            distances.append(joint_trajectory_distance(joints, expert_joint_pos))
+        if keep_frames and frames is None:
+            frames = _trajectory(rollout, pixels_key).numpy()
+
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for episode in tqdm.trange(episodes, desc="eval", leave=False, disable=not progress):
-            rollout = env.rollout(max_steps, actor, break_when_any_done=True)
-            returns.append(float(rollout["next", "reward"].sum()))
-            beads.append(float(rollout["next", "beads_in_target"][-1]))
-            for name, scorer in scorers.items():
-                view_returns[name].append(scorer(rollout))
-            if expert_joint_pos is not None:
-                joints = _trajectory(rollout, "joint_pos").numpy()
-                distances.append(joint_trajectory_distance(joints, expert_joint_pos))
-            if keep_frames and episode == 0:
-                frames = _trajectory(rollout, pixels_key).numpy()
+        if env.batch_size:
+            _evaluate_batched(env, actor, episodes, max_steps, seed, record, progress)
+        else:
+            if seed is not None:
+                env.set_seed(seed)
+            for _ in tqdm.trange(episodes, desc="eval", leave=False, disable=not progress):
+                record(env.rollout(max_steps, actor, break_when_any_done=True))
     return EvaluationResult(
         returns=returns,
         beads_in_target=beads,
@@ -163,6 +179,36 @@ def evaluate_policy(
         frames=frames,
         view_returns=view_returns,
     )
+
+
+def serial_episode_seed(seed: int, episode: int) -> int:
+    """The reset seed of episode ``episode`` of an unbatched evaluation with ``seed``: TorchRL's
+    ``set_seed`` resets the env once with the seed itself (``SeededEpisodes``' episode 0), so
+    the evaluation's episodes are the ones after it."""
+    return seed + 1 + episode
+
+
+def _evaluate_batched(env: EnvBase, actor: torch.nn.Module, episodes: int, max_steps: int,
+                      seed: int | None, record: Callable[[TensorDictBase], None],
+                      progress: bool) -> None:
+    """:func:`evaluate_policy`'s rounds on a batched env: ``record`` gets each episode's
+    rollout, in episode order."""
+    if len(env.batch_size) != 1:
+        raise ValueError(f"a batched eval env has one batch dimension; got {env.batch_size}")
+    width = env.batch_size[0]
+    rounds = range(0, episodes, width)
+    for first in tqdm.tqdm(rounds, desc="eval", leave=False, disable=not progress):
+        # each sub-env reset with its episode's seed, as the unbatched evaluation resets it
+        start = env.reset() if seed is None else env.reset(list_of_kwargs=[
+            {"seed": serial_episode_seed(seed, first + i)} for i in range(width)])
+        # done sub-envs wait for the others (partial steps), unreset
+        rollout = env.rollout(max_steps, actor, auto_reset=False, tensordict=start,
+                              break_when_any_done=False, break_when_all_done=True)
+        done = rollout["next", "done"].reshape(width, -1)
+        for i in range(min(width, episodes - first)):
+            ends = done[i].nonzero()
+            length = int(ends[0]) + 1 if len(ends) else done.shape[1]
+            record(rollout[i, :length])
 
 
 def _resize(frames: np.ndarray, height: int) -> np.ndarray:

@@ -203,6 +203,10 @@ eval:
   background: true          # run those evaluations in a second process while training goes on (the same
                             # numbers; the learner waits only if one is not done by the next). In the
                             # learner's process with refresh.every_frames or eval.select_cameras set
+  batched: true             # true: an evaluation's episodes step together, one pour world per episode in the
+                            # evaluating process (a SerialEnv of `episodes` worlds, the networks at that batch
+                            # size): the same start poses and numbers up to float rounding; false: one
+                            # episode after the other in one world
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at), of any population member;
                             # false: member 0's last actor
