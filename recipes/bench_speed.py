@@ -1,0 +1,202 @@
+"""Speed levers of the DDPG recipe (``recipes/ddpg_pour.py``), each timed against what it replaces.
+
+Every measurement interleaves the variants (A, B, A, B, ...) in one process with one torch
+thread, so that a busy machine slows them alike; it prints the median over the rounds.
+
+- ``--embedding``: the default run's three embedding networks (the shipped state embedding and
+  its reward ensemble's two members) on uint8 frames of the policy camera, as three
+  ``ATNetEmbedding`` transforms one after the other (``env.fuse_embeddings=false``) and as one
+  ``FusedEmbedding`` (``true``), at batch 1 (a collector step) and batch 10 (a batched
+  evaluation step): CPU ms per frame, and the largest difference of their embeddings.
+- ``--eval``: one evaluation of the default run (``eval.episodes`` episodes of
+  ``env.max_episode_steps`` steps, the recipe's eval env from ``make_envs``) as the old default
+  ran it (one episode after the other, separate networks), serial with the fused networks, and
+  batched with them (``eval.batched=true``, the new default): wall seconds, env frames per
+  second, and each episode's return and beads next to the first variant's. ``--actor`` evaluates
+  a DDPG run's kept actor (its ``checkpoint.pt``), so that pours are compared too; without it a
+  fresh actor.
+
+Config overrides after the flags are the recipe's (e.g. ``expert.camera=third_person_7
+embedding.shipped=one_view`` for the run an ``--actor`` was trained in); the expert is recorded
+under ``run.root`` when missing, as the recipe does.
+
+Examples:
+    python recipes/bench_speed.py --embedding
+    python recipes/bench_speed.py --eval --rounds 2
+    python recipes/bench_speed.py --eval --actor runs/ddpg_pour/default/checkpoint.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # `python recipes/bench_speed.py` from a checkout without install
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from atnet_rl.agents import evaluate_policy  # noqa: E402
+from atnet_rl.agents.ddpg_config import DDPGConfig  # noqa: E402
+from atnet_rl.agents.factories import make_agent, make_envs  # noqa: E402
+from atnet_rl.agents.stages import (  # noqa: E402
+    check_inputs,
+    checkpoint_seeds,
+    embedding_source,
+    ensemble_sources,
+    ensure_expert,
+)
+from atnet_rl.assets import shipped_checkpoint, shipped_ensemble  # noqa: E402
+from atnet_rl.config import load_config  # noqa: E402
+from atnet_rl.nets import load_embedding_net  # noqa: E402
+from atnet_rl.transforms import ATNetEmbedding, FusedEmbedding  # noqa: E402
+
+CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
+EVAL_SEED = 1_000_003  # the recipe's EVAL_SEED_OFFSET with seed 0: its evaluations' start poses
+
+
+def cpu_name() -> str:
+    """The CPU model and the cores this process may use."""
+    model = platform.processor() or "unknown CPU"
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+                 if line.startswith("model name")]
+        model = names[0] if names else model
+    return f"{model}, {len(os.sched_getaffinity(0))} cores"
+
+
+def interleaved(variants: dict[str, Callable[[], object]], rounds: int,
+                clock: Callable[[], float]) -> dict[str, float]:
+    """The median over ``rounds`` of each variant's seconds by ``clock``, the variants taking
+    turns within each round."""
+    seconds: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(rounds):
+        for name, run in variants.items():
+            start = clock()
+            run()
+            seconds[name].append(clock() - start)
+    return {name: statistics.median(values) for name, values in seconds.items()}
+
+
+def repeat(calls: int, fn: Callable[..., object], *args: object) -> None:
+    for _ in range(calls):
+        fn(*args)
+
+
+def separate_embed(transforms: list[ATNetEmbedding], frames: torch.Tensor) -> list[torch.Tensor]:
+    return [transform.embed(frames) for transform in transforms]
+
+
+def bench_embedding(rounds: int, calls: int) -> None:
+    nets = [load_embedding_net(path).eval()
+            for path in (shipped_checkpoint("atnet"), *shipped_ensemble())]
+    keys = [f"e{k}" for k in range(len(nets))]
+    separate = [ATNetEmbedding(net, out_keys=[key]) for net, key in zip(nets, keys, strict=True)]
+    fused = FusedEmbedding(nets, out_keys=keys)
+    size = nets[0].image_size
+    print(f"embedding: {len(nets)} shipped AT-Nets at {size} px (state + reward ensemble), "
+          f"CPU ms per frame, median of {rounds} rounds of {calls} calls")
+    print(f"  {'batch':>5}  {'separate':>9}  {'fused':>9}  {'speed-up':>8}  max |difference|")
+    for batch in (1, 10):
+        frames = torch.randint(0, 256, (batch, size, size, 3), dtype=torch.uint8,
+                               generator=torch.Generator().manual_seed(batch))
+        variants = {
+            "separate": functools.partial(repeat, calls, separate_embed, separate, frames),
+            "fused": functools.partial(repeat, calls, fused.embed, frames),
+        }
+        for run in variants.values():  # warm-up: the first calls allocate
+            run()
+        ms = {name: s / calls / batch * 1e3
+              for name, s in interleaved(variants, rounds, time.process_time).items()}
+        difference = (torch.stack(separate_embed(separate, frames), dim=-2)
+                      - fused.embed(frames)).abs().max()
+        print(f"  {batch:>5}  {ms['separate']:>9.3f}  {ms['fused']:>9.3f}  "
+              f"{ms['separate'] / ms['fused']:>7.2f}x  {float(difference):.2e}")
+
+
+def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None) -> None:
+    base = load_config(CONFIG, overrides, schema=DDPGConfig)
+    user_video = check_inputs(base, ["atnet"])
+    embedding = embedding_source(base, "atnet")
+    ensemble = ensemble_sources(base)
+    demo_seeds = set().union(checkpoint_seeds(embedding), *map(checkpoint_seeds, ensemble))
+    expert = ensure_expert(base, demo_seeds, user_video)
+    variants = {
+        "serial, separate nets": ["env.fuse_embeddings=false", "eval.batched=false"],
+        "serial, fused nets": ["env.fuse_embeddings=true", "eval.batched=false"],
+        "batched, fused nets": ["env.fuse_embeddings=true", "eval.batched=true"],
+    }
+    episodes, steps = base.eval.episodes, base.env.max_episode_steps
+    envs, results = {}, {}
+    for name, extra in variants.items():
+        cfg = load_config(CONFIG, [*overrides, *extra], schema=DDPGConfig)
+        built = make_envs(cfg, embedding, expert, ensemble=ensemble)
+        built.train.close()
+        envs[name] = built.eval
+    actor = make_agent(base, envs["serial, separate nets"])[0]
+    source = "a fresh actor"
+    if actor_checkpoint is not None:
+        kept = torch.load(actor_checkpoint, map_location="cpu", weights_only=False)["best_actor"]
+        actor.load_state_dict(kept["weights"])
+        source = f"the kept actor of {actor_checkpoint} ({kept['frames']} frames)"
+
+    def evaluation(name: str) -> Callable[[], None]:
+        def run() -> None:
+            results[name] = evaluate_policy(envs[name], actor, episodes, steps,
+                                            expert.joint_pos, base.eval.success_threshold,
+                                            keep_frames=False, seed=EVAL_SEED, progress=False)
+        return run
+
+    print(f"evaluation: {episodes} episodes x {steps} steps, {len(ensemble) + 1} embedding "
+          f"nets, {source}; wall s, median of {rounds} rounds")
+    seconds = interleaved({name: evaluation(name) for name in variants}, rounds,
+                          time.perf_counter)
+    first = next(iter(variants))
+    for name, s in seconds.items():
+        result, reference = results[name], results[first]
+        returns = np.abs(np.subtract(result.returns, reference.returns)).max()
+        same_beads = sum(a == b for a, b in zip(result.beads_in_target,
+                                                reference.beads_in_target, strict=True))
+        print(f"  {name:<22} {s:7.2f} s  {episodes * steps / s:6.1f} frames/s  "
+              f"{seconds[first] / s:5.2f}x   mean return {np.mean(result.returns):9.4f}  "
+              f"mean beads {np.mean(result.beads_in_target):.3f}  success "
+              f"{result.summary()['success_rate']:.1f}  max |return - {first}'s| "
+              f"{returns:.2e}, beads equal in {same_beads}/{episodes}")
+    print("  beads per episode:")
+    for name in variants:
+        print(f"    {name:<22} {np.round(results[name].beads_in_target, 3).tolist()}")
+    for env in envs.values():
+        env.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--embedding", action="store_true", help="the fused forward")
+    parser.add_argument("--eval", action="store_true", help="the batched evaluation")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per lever")
+    parser.add_argument("--calls", type=int, default=40, help="--embedding: calls per round")
+    parser.add_argument("--actor", type=Path, default=None,
+                        help="--eval: a DDPG run's checkpoint.pt whose kept actor evaluates")
+    args, overrides = parser.parse_known_args()
+    if not (args.embedding or args.eval):
+        parser.error("pick at least one of --embedding, --eval")
+    torch.set_num_threads(1)  # the recipe's num_threads
+    print(f"machine: {cpu_name()}; torch {torch.__version__}, 1 thread")
+    if args.embedding:
+        bench_embedding(args.rounds, args.calls)
+    if args.eval:
+        bench_eval(overrides, args.rounds, args.actor)
+
+
+if __name__ == "__main__":
+    main()
