@@ -8,6 +8,9 @@ thread, so that a busy machine slows them alike; it prints the median over the r
   ``ATNetEmbedding`` transforms one after the other (``env.fuse_embeddings=false``) and as one
   ``FusedEmbedding`` (``true``), at batch 1 (a collector step) and batch 10 (a batched
   evaluation step): CPU ms per frame, and the largest difference of their embeddings.
+- ``--step``: the default run's train env (collector.backend=single) stepped by fixed random
+  actions with separate and with fused networks: wall ms per step, frames per second, and the
+  largest difference of their rewards.
 - ``--eval``: one evaluation of the default run (``eval.episodes`` episodes of
   ``env.max_episode_steps`` steps, the recipe's eval env from ``make_envs``) as the old default
   ran it (one episode after the other, separate networks), serial with the fused networks, and
@@ -124,23 +127,63 @@ def bench_embedding(rounds: int, calls: int) -> None:
               f"{ms['separate'] / ms['fused']:>7.2f}x  {float(difference):.2e}")
 
 
-def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None) -> None:
+def default_run(overrides: list[str]):
+    """The recipe's config with ``overrides``, its embedding, ensemble and expert (recorded
+    under ``run.root`` when missing)."""
     base = load_config(CONFIG, overrides, schema=DDPGConfig)
     user_video = check_inputs(base, ["atnet"])
     embedding = embedding_source(base, "atnet")
     ensemble = ensemble_sources(base)
     demo_seeds = set().union(checkpoint_seeds(embedding), *map(checkpoint_seeds, ensemble))
-    expert = ensure_expert(base, demo_seeds, user_video)
+    return base, embedding, ensemble, ensure_expert(base, demo_seeds, user_video)
+
+
+def bench_step(overrides: list[str], rounds: int, steps: int) -> None:
+    base, embedding, ensemble, expert = default_run(overrides)
+    envs = {}
+    for fuse in (False, True):
+        cfg = load_config(CONFIG, [*overrides, f"env.fuse_embeddings={str(fuse).lower()}",
+                                   "eval.batched=false"], schema=DDPGConfig)
+        built = make_envs(cfg, embedding, expert, ensemble=ensemble)
+        built.eval.close()
+        envs["fused" if fuse else "separate"] = built.train
+    actions = torch.rand(steps, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    rewards: dict[str, torch.Tensor] = {}
+
+    def run(name: str) -> Callable[[], None]:
+        def steps_of() -> None:
+            env = envs[name]
+            env.set_seed(base.seed)
+            rewards[name] = env.rollout(steps, actions=actions, break_when_any_done=False)[
+                "next", "reward"]
+        return steps_of
+
+    print(f"train env step ({len(ensemble) + 1} embedding nets, batch 1, fixed random "
+          f"actions): {steps} steps per round, wall, median of {rounds} rounds")
+    seconds = interleaved({name: run(name) for name in envs}, rounds, time.perf_counter)
+    for name, s in seconds.items():
+        difference = (rewards[name] - rewards["separate"]).abs().max()
+        print(f"  {name:<9} {s / steps * 1e3:7.2f} ms/step  {steps / s:6.1f} frames/s  "
+              f"{seconds['separate'] / s:5.2f}x  max |reward - separate's| {float(difference):.2e}")
+    for env in envs.values():
+        env.close()
+
+
+def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None) -> None:
+    base, embedding, ensemble, expert = default_run(overrides)
     variants = {
         "serial, separate nets": ["env.fuse_embeddings=false", "eval.batched=false"],
         "serial, fused nets": ["env.fuse_embeddings=true", "eval.batched=false"],
         "batched, fused nets": ["env.fuse_embeddings=true", "eval.batched=true"],
     }
     episodes, steps = base.eval.episodes, base.env.max_episode_steps
-    envs, results = {}, {}
+    envs, results, built_in = {}, {}, {}
     for name, extra in variants.items():
         cfg = load_config(CONFIG, [*overrides, *extra], schema=DDPGConfig)
+        start = time.perf_counter()
         built = make_envs(cfg, embedding, expert, ensemble=ensemble)
+        built.eval.reset()  # a SerialEnv starts its worlds at the first call
+        built_in[name] = time.perf_counter() - start
         built.train.close()
         envs[name] = built.eval
     actor = make_agent(base, envs["serial, separate nets"])[0]
@@ -171,7 +214,8 @@ def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None)
               f"{seconds[first] / s:5.2f}x   mean return {np.mean(result.returns):9.4f}  "
               f"mean beads {np.mean(result.beads_in_target):.3f}  success "
               f"{result.summary()['success_rate']:.1f}  max |return - {first}'s| "
-              f"{returns:.2e}, beads equal in {same_beads}/{episodes}")
+              f"{returns:.2e}, beads equal in {same_beads}/{episodes}; envs built in "
+              f"{built_in[name]:.1f} s")
     print("  beads per episode:")
     for name in variants:
         print(f"    {name:<22} {np.round(results[name].beads_in_target, 3).tolist()}")
@@ -182,18 +226,22 @@ def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None)
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--embedding", action="store_true", help="the fused forward")
+    parser.add_argument("--step", action="store_true", help="the train env's step, fused")
+    parser.add_argument("--steps", type=int, default=160, help="--step: steps per round")
     parser.add_argument("--eval", action="store_true", help="the batched evaluation")
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per lever")
     parser.add_argument("--calls", type=int, default=40, help="--embedding: calls per round")
     parser.add_argument("--actor", type=Path, default=None,
                         help="--eval: a DDPG run's checkpoint.pt whose kept actor evaluates")
     args, overrides = parser.parse_known_args()
-    if not (args.embedding or args.eval):
-        parser.error("pick at least one of --embedding, --eval")
+    if not (args.embedding or args.step or args.eval):
+        parser.error("pick at least one of --embedding, --step, --eval")
     torch.set_num_threads(1)  # the recipe's num_threads
     print(f"machine: {cpu_name()}; torch {torch.__version__}, 1 thread")
     if args.embedding:
         bench_embedding(args.rounds, args.calls)
+    if args.step:
+        bench_step(overrides, args.rounds, args.steps)
     if args.eval:
         bench_eval(overrides, args.rounds, args.actor)
 
