@@ -138,7 +138,10 @@ def default_run(overrides: list[str]):
     return base, embedding, ensemble, ensure_expert(base, demo_seeds, user_video)
 
 
-def bench_step(overrides: list[str], rounds: int, steps: int) -> None:
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def bench_step(overrides: list[str], rounds: int, steps: int, clock: str) -> None:
     base, embedding, ensemble, expert = default_run(overrides)
     envs = {}
     for fuse in (False, True):
@@ -159,8 +162,8 @@ def bench_step(overrides: list[str], rounds: int, steps: int) -> None:
         return steps_of
 
     print(f"train env step ({len(ensemble) + 1} embedding nets, batch 1, fixed random "
-          f"actions): {steps} steps per round, wall, median of {rounds} rounds")
-    seconds = interleaved({name: run(name) for name in envs}, rounds, time.perf_counter)
+          f"actions): {steps} steps per round, {clock} time, median of {rounds} rounds")
+    seconds = interleaved({name: run(name) for name in envs}, rounds, CLOCKS[clock])
     for name, s in seconds.items():
         difference = (rewards[name] - rewards["separate"]).abs().max()
         print(f"  {name:<9} {s / steps * 1e3:7.2f} ms/step  {steps / s:6.1f} frames/s  "
@@ -169,7 +172,8 @@ def bench_step(overrides: list[str], rounds: int, steps: int) -> None:
         env.close()
 
 
-def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None) -> None:
+def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None,
+               clock: str) -> None:
     base, embedding, ensemble, expert = default_run(overrides)
     variants = {
         "serial, separate nets": ["env.fuse_embeddings=false", "eval.batched=false"],
@@ -201,9 +205,8 @@ def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None)
         return run
 
     print(f"evaluation: {episodes} episodes x {steps} steps, {len(ensemble) + 1} embedding "
-          f"nets, {source}; wall s, median of {rounds} rounds")
-    seconds = interleaved({name: evaluation(name) for name in variants}, rounds,
-                          time.perf_counter)
+          f"nets, {source}; {clock} time, median of {rounds} rounds")
+    seconds = interleaved({name: evaluation(name) for name in variants}, rounds, CLOCKS[clock])
     first = next(iter(variants))
     for name, s in seconds.items():
         result, reference = results[name], results[first]
@@ -233,6 +236,10 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=40, help="--embedding: calls per round")
     parser.add_argument("--actor", type=Path, default=None,
                         help="--eval: a DDPG run's checkpoint.pt whose kept actor evaluates")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="--step, --eval: wall time, or this process's CPU time (the envs "
+                             "and networks all run in it), which other work on the cores "
+                             "disturbs less")
     args, overrides = parser.parse_known_args()
     if not (args.embedding or args.step or args.eval):
         parser.error("pick at least one of --embedding, --step, --eval")
@@ -241,9 +248,9 @@ def main() -> None:
     if args.embedding:
         bench_embedding(args.rounds, args.calls)
     if args.step:
-        bench_step(overrides, args.rounds, args.steps)
+        bench_step(overrides, args.rounds, args.steps, args.clock)
     if args.eval:
-        bench_eval(overrides, args.rounds, args.actor)
+        bench_eval(overrides, args.rounds, args.actor, args.clock)
 
 
 if __name__ == "__main__":

@@ -117,8 +117,7 @@ class FusedATNets(nn.Module):
             # vector's)
             backbone_depth = len(_conv_bn_pairs(first.backbone))
             stage_depths = [len(_conv_bn_pairs(stage)) for stage in first.stages]
-            ends = [backbone_depth + sum(stage_depths[: s + 1]) for s in range(4)]
-            self.tap_ends = ends
+            self.tap_ends = [backbone_depth + sum(stage_depths[: s + 1]) for s in range(4)]
             for level in self.levels:
                 blocks = [net.attention[str(level)] for net in nets]
                 self.register_buffer(f"project_weight_{level}", torch.cat(
