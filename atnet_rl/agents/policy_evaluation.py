@@ -118,11 +118,14 @@ def evaluate_policy(
 
     An unbatched env runs them one after the other. A batched one, ``batch_size [n]`` (a
     :class:`~torchrl.envs.SerialEnv` of ``n`` pour worlds, ``make_pour_env(...,
-    serial_workers=True)``), runs ``n`` at a time, its networks at batch size ``n``, and gives
-    the numbers of the unbatched env with the same ``seed`` up to float rounding: with a seed,
-    sub-env ``i`` of round ``r`` starts where episode ``r * n + i`` of the unbatched evaluation
-    does (:func:`serial_episode_seed`). Each episode ends at its first done; the last round's
-    sub-envs past ``episodes`` run too, unused.
+    serial_workers=True)``), runs ``n`` at a time, its networks at batch size ``n``: with a
+    seed, sub-env ``i`` of round ``r`` starts where episode ``r * n + i`` of the unbatched
+    evaluation does (:func:`serial_episode_seed`), and each step's embeddings, actions and
+    rewards are the unbatched env's up to float rounding (networks at another batch size round
+    otherwise). A closed-loop episode can grow that rounding: over a whole episode the returns
+    and beads of the two differ as those of one actor and a copy of it with its weights changed
+    in the seventh digit do. Each episode ends at its first done; the last round's sub-envs past
+    ``episodes`` run too, unused.
 
     Args:
         env (EnvBase): a pour env, unbatched or batched as above, with ``"beads_in_target"`` and

@@ -31,8 +31,8 @@ env:
                             # per-update overhead, not arithmetic. Other devices give other bits
   fuse_embeddings: true     # true: the state's network and the reward ensemble's members (AT-Nets of one
                             # architecture) embed each frame in one forward (grouped convolutions, batch
-                            # norm folded in): the same embeddings up to float rounding; false: one
-                            # network after the other
+                            # norm folded in): the same embeddings up to float rounding (a run's episodes
+                            # then differ as under any change of rounding); false: one network after the other
 
 state:
   time_feature: true        # t / max_episode_steps in the agent's state: the reward is indexed by time
@@ -205,8 +205,9 @@ eval:
                             # learner's process with refresh.every_frames or eval.select_cameras set
   batched: true             # true: an evaluation's episodes step together, one pour world per episode in the
                             # evaluating process (a SerialEnv of `episodes` worlds, the networks at that batch
-                            # size): the same start poses and numbers up to float rounding; false: one
-                            # episode after the other in one world
+                            # size): the same start poses, each step's numbers up to float rounding (which
+                            # a whole closed-loop episode can grow, as any change of rounding does); false:
+                            # one episode after the other in one world
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at), of any population member;
                             # false: member 0's last actor
