@@ -315,7 +315,10 @@ def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path)
     shutil.copy(own, copy)
     trained = f"embedding.checkpoints.atnet={own}"
     run_recipe(*tiny(shared, tmp_path, "run.name=plain", trained))
-    run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained, f"reward.ensemble=[{copy}]"))
+    # the nets one by one: the fused forward (env.fuse_embeddings) rounds otherwise, and a run
+    # grows any rounding difference into other numbers
+    run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained, f"reward.ensemble=[{copy}]",
+                     "env.fuse_embeddings=false"))
     assert eval_numbers(tmp_path / "ens") == eval_numbers(tmp_path / "plain")
     other = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
     refused = run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained,
