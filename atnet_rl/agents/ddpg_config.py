@@ -44,6 +44,7 @@ class EnvConfig:
     layout: str = MISSING
     terminate_on_failure: bool = MISSING
     embedding_device: str = MISSING
+    fuse_embeddings: bool = MISSING
 
 
 @dataclass
@@ -208,6 +209,7 @@ class EvalConfig:
     episodes: int = MISSING
     every_frames: int = MISSING
     background: bool = MISSING
+    batched: bool = MISSING
     keep_best: bool = MISSING
     select_cameras: list[str] = MISSING
     final_episodes: int = MISSING

@@ -17,7 +17,8 @@ One env step, in order::
       ExpertAlignmentReward,   "reward" = -||x(t) - X_expert(t)||, x the reward source's entry
                                [WorstCaseReward of it and one per reward_ensemble member, each
                                member's embedding made by its own ATNetEmbedding before the
-                               state's; min_k R^k_t]
+                               state's, or all of them by one FusedEmbedding (fuse_embeddings);
+                               min_k R^k_t]
       CatTensors,              (embedding, joint_pos, joint_vel[, time_feature]) -> "observation"
       RewardSum))              "episode_reward"
 
@@ -56,6 +57,7 @@ from torchrl.envs import (
     InitTracker,
     ParallelEnv,
     RewardSum,
+    SerialEnv,
     StepCounter,
     TransformedEnv,
 )
@@ -63,9 +65,11 @@ from torchrl.envs.gym_like import default_info_dict_reader
 
 from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
 from atnet_rl.nets import EmbeddingNet, check_image_size, load_embedding_net
+from atnet_rl.nets.fused import fusable
 from atnet_rl.transforms import (
     ATNetEmbedding,
     ExpertAlignmentReward,
+    FusedEmbedding,
     TimeFeature,
     WorstCaseReward,
 )
@@ -238,6 +242,8 @@ def make_pour_env(
     reward_net: EmbeddingNet | None = None,
     reward_ensemble: tuple[tuple[EmbeddingNet, AlignmentTarget], ...] = (),
     extra_cameras: tuple[str, ...] = (),
+    fuse_embeddings: bool = False,
+    serial_workers: bool = False,
 ) -> TransformedEnv:
     """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
 
@@ -275,6 +281,15 @@ def make_pour_env(
             recipe's ``reward.ensemble``). Their entries do not leave the env.
         extra_cameras (tuple of str): cameras rendered into ``pixels_<camera>`` each step and
             passed through unembedded (the refresh's second view).
+        fuse_embeddings (bool): with a ``reward_ensemble``, embed each frame with the state's
+            network and the members' in one forward (:class:`~atnet_rl.transforms.FusedEmbedding`)
+            where they are fusable (:func:`~atnet_rl.nets.fused.fusable`) and ``embedding`` is a
+            plain one (one in key, no attention maps, not fine-tuned); otherwise, and by
+            default, one transform per network.
+        serial_workers (bool): the ``num_workers`` pour worlds as a
+            :class:`~torchrl.envs.SerialEnv` in this process instead of worker processes: the
+            batched evaluation's env (:func:`~atnet_rl.agents.evaluate_policy`), whose episodes
+            step together so that the networks run at batch size ``num_workers``.
 
     Raises:
         atnet_rl.nets.ImageSizeError: the embedding network's image size is not the camera's.
@@ -315,7 +330,8 @@ def make_pour_env(
     if num_workers == 1:
         base = make(seed=seeds[0])
     else:
-        base = ParallelEnv(num_workers, make, create_env_kwargs=[{"seed": s} for s in seeds])
+        batched = SerialEnv if serial_workers else ParallelEnv
+        base = batched(num_workers, make, create_env_kwargs=[{"seed": s} for s in seeds])
     pixel_keys = [view_keys(c)[0] for c in reward_cameras]
     embedding_keys = [view_keys(c)[1] for c in reward_cameras]
     views = [
@@ -328,9 +344,16 @@ def make_pour_env(
     # the other networks run where the state's does
     refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True,
                                 device=embedding.device)] if reward_net is not None else []
-    members = [ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True,
-                              device=embedding.device)
-               for net, member in reward_ensemble]
+    nets = [embedding.model, *[net for net, _ in reward_ensemble]]
+    if fuse_embeddings and reward_ensemble and fusable(nets) and len(embedding.in_keys) == 1 \
+            and not embedding.attention_keys and not embedding.fine_tune:
+        embeddings = [FusedEmbedding(nets, in_key=embedding.in_keys[0],
+                                     out_keys=[*embedding.embedding_keys, *member_keys],
+                                     keep_pixels=embedding.keep_pixels, device=embedding.device)]
+    else:
+        embeddings = [*[ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True,
+                                       device=embedding.device)
+                        for net, member in reward_ensemble], embedding]
     rule = dict(scale=reward_scale, window=reward_window, normalize=reward_normalize)
     reward = ExpertAlignmentReward(target.trajectory, in_key=target.key, weights=target.weights,
                                    **rule)
@@ -342,8 +365,7 @@ def make_pour_env(
         InitTracker(),
         StepCounter(max_episode_steps),
         *refreshed,
-        *members,
-        embedding,
+        *embeddings,
         *views,
         *([TimeFeature(max_episode_steps, out_key=TIME_KEY, frequencies=time_frequencies)]
           if time_feature else []),
