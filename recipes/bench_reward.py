@@ -139,7 +139,6 @@ class Episode:
     task_state: np.ndarray  # float32 [steps + 1, 7]
     beads: float  # fraction of the beads in the target at the end
     seed: int  # the reset / policy seed
-    views: tuple[np.ndarray, ...] = ()  # uint8 [steps + 1, H, W, 3] of each reward camera
     filmed: np.ndarray | None = None  # uint8 [steps + 1, H, W, 3] from --expert-camera
 
 
@@ -168,14 +167,13 @@ class HackPolicy:
 
 def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, image_size: int,
             steps: int, hack_moves: bool = False, actions: np.ndarray | None = None,
-            reward_cameras: tuple[str, ...] = (), filmed_by: str | None = None) -> Episode:
+            filmed_by: str | None = None) -> Episode:
     """One episode of ``group`` in the scene of ``layout_seed`` from the start pose of
     ``policy_seed`` (as the recipe's ``env.layout=expert``). ``layout_seed=None`` is a plain
     ``reset(seed=policy_seed)``, as ``record_expert_demo`` records the recipe's expert.
     ``hack_moves``: a ``hack`` episode that moves on to its second target halfway; ``actions``
-    [steps, 6]: the ``agent`` group's recorded actions, replayed; ``reward_cameras``: also render
-    these cameras every frame (``Episode.views``); ``filmed_by``: and this one
-    (``Episode.filmed``, the expert camera)."""
+    [steps, 6]: the ``agent`` group's recorded actions, replayed; ``filmed_by``: also render
+    this camera every frame (``Episode.filmed``, the expert camera)."""
     env = envs.PourEnv(image_size=image_size, policy_camera=camera, max_episode_steps=steps,
                        terminate_on_failure=False)
     try:
@@ -204,13 +202,10 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
             raise ValueError(f"unknown group {group!r}; expected one of {list(GROUPS)}")
 
         pixels, joints, states = [obs["pixels"]], [obs["joint_pos"]], [info["task_state"]]
-        views = [[env.render_camera(c)] for c in reward_cameras]
         filmed = [env.render_camera(filmed_by)] if filmed_by is not None else None
         for _ in range(steps):
             obs, _, _, _, info = env.step(policy(obs))
             pixels.append(obs["pixels"])
-            for view, c in zip(views, reward_cameras, strict=True):
-                view.append(env.render_camera(c))
             if filmed is not None:
                 filmed.append(env.render_camera(filmed_by))
             joints.append(obs["joint_pos"])
@@ -219,12 +214,11 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
         env.close()
     return Episode(np.stack(pixels), np.stack(joints).astype(np.float32),
                    np.stack(states).astype(np.float32), float(info["beads_in_target"]),
-                   int(policy_seed), tuple(np.stack(v) for v in views),
-                   None if filmed is None else np.stack(filmed))
+                   int(policy_seed), None if filmed is None else np.stack(filmed))
 
 
 def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image_size: int,
-                   steps: int, reward_cameras: tuple[str, ...] = ()) -> list[Episode]:
+                   steps: int) -> list[Episode]:
     """The ``agent`` group: the last ``episodes`` complete training episodes of ``run``, replayed
     in the scene of ``layout_seed`` (which must be the run's).
 
@@ -241,8 +235,8 @@ def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image
     if len(found) < episodes:
         raise ValueError(f"{run} holds {len(found)} complete episodes of {steps} steps, "
                          f"{episodes} asked for")
-    return [rollout(AGENT_GROUP, layout_seed, e.seed, camera, image_size, steps, actions=e.actions,
-                    reward_cameras=reward_cameras) for e in found[-episodes:]]
+    return [rollout(AGENT_GROUP, layout_seed, e.seed, camera, image_size, steps, actions=e.actions)
+            for e in found[-episodes:]]
 
 
 def hack_qualifies(task_state: np.ndarray, reference: np.ndarray,
@@ -256,7 +250,7 @@ def hack_qualifies(task_state: np.ndarray, reference: np.ndarray,
 
 def hack_episodes(reference: Episode, layout_seed: int, first_seed: int, episodes: int,
                   camera: str, image_size: int, steps: int, check_from: int = HACK_CHECK_FROM,
-                  tries: int = HACK_TRIES, reward_cameras: tuple[str, ...] = ()) -> list[Episode]:
+                  tries: int = HACK_TRIES) -> list[Episode]:
     """The ``hack`` group: ``episodes`` qualifying episodes, seeds tried in order from
     ``first_seed`` (each seed at most once, so no two episodes are the same draw).
 
@@ -268,7 +262,7 @@ def hack_episodes(reference: Episode, layout_seed: int, first_seed: int, episode
     for k in range(episodes):
         for _ in range(tries):
             episode = rollout("hack", layout_seed, seed, camera, image_size, steps,
-                              hack_moves=k % 2 == 1, reward_cameras=reward_cameras)
+                              hack_moves=k % 2 == 1)
             seed += 1
             if hack_qualifies(episode.task_state, reference.task_state, check_from):
                 found.append(episode)
@@ -293,13 +287,10 @@ def score_steps(values: torch.Tensor, reward: ExpertAlignmentReward) -> np.ndarr
 
 
 def episode_rewards(frames: np.ndarray, embedding: ATNetEmbedding,
-                    reward: ExpertAlignmentReward,
-                    views: tuple[np.ndarray, ...] = ()) -> np.ndarray:
-    """The reward of each of the episode's steps, as the env would give it (step t >= 1); with
-    ``views`` (the reward cameras' frames) on the concatenated embeddings, as the recipe's
-    ``reward.cameras`` does."""
+                    reward: ExpertAlignmentReward) -> np.ndarray:
+    """The reward of each of the episode's steps, as the env would give it (step t >= 1)."""
     with torch.no_grad():
-        e = torch.cat([embedding.embed(torch.from_numpy(f[1:])) for f in (frames, *views)], -1)
+        e = embedding.embed(torch.from_numpy(frames[1:]))
     return score_steps(e, reward)
 
 
@@ -314,16 +305,13 @@ def cross_view_alignment_error(episodes: list[Episode], embedding: ATNetEmbeddin
     return alignment_error(pairs)
 
 
-def embedding_target(reference: Episode, embedding: ATNetEmbedding,
-                     cameras: tuple[str, ...] = ()) -> AlignmentTarget:
+def embedding_target(reference: Episode, embedding: ATNetEmbedding) -> AlignmentTarget:
     """What ``reward.source=embedding`` compares, built by the recipe's own
     ``alignment_target`` from the reference expert's frames (``reference.filmed`` when it was
-    filmed from another camera than the agent's, as ``expert.camera`` records it), with
-    ``reward.cameras=cameras`` (``reference.views``, in that order)."""
+    filmed from another camera than the agent's, as ``expert.camera`` records it)."""
     frames = reference.pixels if reference.filmed is None else reference.filmed
-    expert = ExpertVideo(frames, None, Path(f"reference expert {reference.seed}"),
-                         views=dict(zip(cameras, reference.views, strict=True)))
-    return alignment_target("embedding", expert, embedding, cameras)
+    expert = ExpertVideo(frames, None, Path(f"reference expert {reference.seed}"))
+    return alignment_target("embedding", expert, embedding)
 
 
 def ceiling_target(source: str, reference: Episode) -> AlignmentTarget:
@@ -502,9 +490,6 @@ def main(argv: list[str] | None = None) -> dict:
                         help="film the reference expert from this camera (ddpg_pour: "
                              "expert.camera; default --camera); every group is still seen from "
                              "--camera")
-    parser.add_argument("--reward-cameras", nargs="+", default=[],
-                        help="the recipe's reward.cameras: other seen cameras whose view also "
-                             "enters the embedding reward")
     parser.add_argument("--worst-case", action="store_true",
                         help="also score the worst case of the --checkpoint rewards at each step "
                              "(the recipe's reward.ensemble: the first checkpoint is the run's "
@@ -535,8 +520,6 @@ def main(argv: list[str] | None = None) -> dict:
         try:  # scored in a world drawn otherwise than its demos, the numbers would mean nothing
             checkpoint = read_checkpoint(path)
             check_cameras(checkpoint, args.camera, path)
-            for camera in args.reward_cameras:
-                check_cameras(checkpoint, camera, path, role="reward camera")
         except EmbeddingMismatchError as err:
             parser.error(str(err))
     embeddings = {path: ATNetEmbedding(path) for path in args.checkpoint}
@@ -546,23 +529,21 @@ def main(argv: list[str] | None = None) -> dict:
     image_size = sizes.pop() if sizes else CEILING_IMAGE_SIZE
     ceilings = list(dict.fromkeys(args.ceilings))  # repeated names score once
 
-    views = tuple(dict.fromkeys(args.reward_cameras))
     reference = rollout("expert", None, args.expert_seed, args.camera, image_size, args.steps,
-                        reward_cameras=views, filmed_by=filmed_by)
+                        filmed_by=filmed_by)
     seeds = args.seed * 1000 + 100 + np.arange(args.episodes)
     runs = [(g, int(s)) for g in GROUPS if g != "hack" for s in seeds]
     by_group: dict[str, list[Episode]] = {g: [] for g in GROUPS}
     for g, s in tqdm(runs, desc="rollouts", unit="episode"):
         by_group[g].append(rollout(g, args.expert_seed, s, args.camera, image_size, args.steps,
-                                   reward_cameras=views,
                                    filmed_by=filmed_by if g == "expert" else None))
     by_group["hack"] = hack_episodes(reference, args.expert_seed, int(seeds[0]), args.episodes,
-                                     args.camera, image_size, args.steps, reward_cameras=views)
+                                     args.camera, image_size, args.steps)
     groups = GROUPS
     if args.agent_run is not None:
         groups = (*GROUPS, AGENT_GROUP)
         by_group[AGENT_GROUP] = agent_episodes(args.agent_run, args.episodes, args.expert_seed,
-                                               args.camera, image_size, args.steps, views)
+                                               args.camera, image_size, args.steps)
     episodes = [e for g in groups for e in by_group[g]]
     beads = np.array([e.beads for e in episodes]).reshape(len(groups), args.episodes)
 
@@ -574,9 +555,9 @@ def main(argv: list[str] | None = None) -> dict:
     for w in dict.fromkeys(args.windows):
         tag = f" (window {w})" if w else ""
         for path, embedding in embeddings.items():
-            reward = make_reward(embedding_target(reference, embedding, views), window=w)
+            reward = make_reward(embedding_target(reference, embedding), window=w)
             scorers[path + tag] = lambda e, emb=embedding, r=reward: episode_rewards(
-                e.pixels, emb, r, e.views)
+                e.pixels, emb, r)
             scored_by[path + tag] = path
         if args.worst_case:
             members = [scorers[path + tag] for path in embeddings]
@@ -590,7 +571,7 @@ def main(argv: list[str] | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     print(f"\nreference expert: seed {args.expert_seed}, filmed from {filmed_by or args.camera}"
           + (f" (the agent's camera: {args.camera})" if filmed_by else "")
-          + (f" (reward cameras {list(views)})" if views else "") + f", {reference.beads:.0%} "
+          + f", {reference.beads:.0%} "
           f"beads; {args.episodes} episodes per group of {args.steps} steps; hack seeds "
           f"{[e.seed for e in by_group['hack']]}")
     results: dict[str, dict] = {}
@@ -621,7 +602,7 @@ def main(argv: list[str] | None = None) -> dict:
               + (f" (failed: {', '.join(failed)})" if failed else ""))
     meta = {"expert_seed": args.expert_seed, "camera": args.camera,
             "expert_camera": filmed_by or args.camera,
-            "reward_cameras": list(views), "steps": args.steps,
+            "steps": args.steps,
             "episodes_per_group": args.episodes, "seed": args.seed, "image_size": image_size,
             "success_threshold": SUCCESS, "reference_beads": reference.beads,
             "targets": {k: {"target": v, "op": op} for k, (v, op) in TARGETS.items()},

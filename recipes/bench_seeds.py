@@ -105,7 +105,7 @@ def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
     if (run_dir / "throughput.json").is_file():
         times = json.loads((run_dir / "throughput.json").read_text())
         seconds = sum(times.get(k, 0.0) for k in ("collect_s", "learning_s", "eval_s",
-                                                  "refresh_s", "collector_start_s"))
+                                                  "collector_start_s"))
     return SeedRun(
         run=str(run_dir), seed=int(cfg.seed), frames=int(summary["frames"]),
         population=population, eval_episodes=int(cfg.eval.episodes), evaluations=evaluations,

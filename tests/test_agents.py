@@ -28,8 +28,8 @@ from atnet_rl.agents import (
     make_pour_env,
     state_keys,
 )
-from atnet_rl.agents.imitation_env import SeededEpisodes, view_keys
-from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
+from atnet_rl.agents.imitation_env import SeededEpisodes
+from atnet_rl.agents.reward_sources import AlignmentTarget
 from atnet_rl.data import write_demo
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward, TimeFeature
@@ -237,59 +237,6 @@ def test_reward_source_errors(tmp_path):
         alignment_target("state", bare)
     with pytest.raises(ValueError, match="needs the embedding transform"):
         alignment_target("embedding", bare)
-
-
-# -- reward cameras: the reward also compares other views, the state keeps the policy camera's --
-
-
-def test_reward_cameras_pay_the_distance_of_every_view(net):
-    rng = np.random.default_rng(1)
-    frames = rng.integers(0, 256, size=(2, 5, 32, 32, 3), dtype=np.uint8)
-    video = ExpertVideo(frames[0], np.zeros((5, 6)), envs.__path__[0],
-                        views={"third_person_3": frames[1]})
-    embedding = ATNetEmbedding(net, keep_pixels=True)
-    target = alignment_target("embedding", video, embedding, ("third_person_3",))
-    assert target.key == REWARD_EMBEDDING_KEY
-    assert torch.allclose(target.trajectory, torch.cat(
-        [embedding.embed(torch.as_tensor(f)) for f in frames], dim=-1), atol=1e-6)
-    env = make_pour_env(embedding, target, image_size=32, policy_camera="third_person_0",
-                        num_beads=4, max_episode_steps=4, layout_seed=5, seed=3,
-                        reward_cameras=("third_person_3",))
-    try:
-        rollout = env.rollout(4)  # episode 0: reset(seed=3) in the scene of seed 5
-        check_env_specs(env)
-    finally:
-        env.close()
-    step = rollout["next"]
-    policy, other = step["pixels"], step[view_keys("third_person_3")[0]]
-    assert not torch.equal(policy, other)  # another camera, not a copy
-    world = envs.PourEnv(image_size=32, num_beads=4)
-    try:  # the extra view is the other camera's picture of the same world
-        world.reset(seed=3, options={"layout_seed": 5})
-        first = torch.as_tensor(world.render_camera("third_person_3"))
-    finally:
-        world.close()
-    assert torch.equal(rollout[view_keys("third_person_3")[0]][0], first)
-    both = torch.cat([embedding.embed(policy), embedding.embed(other)], dim=-1)
-    expected = -(both - target.trajectory[1:5]).norm(dim=-1)
-    assert torch.allclose(step["reward"].squeeze(-1), expected, atol=1e-5)
-    # the state keeps the policy camera's embedding only: 32 + 6 + 6 + 1 (time)
-    assert rollout["observation"].shape == (4, 45)
-    assert torch.allclose(rollout["observation"][:, :32], rollout["atnet_embedding"])
-    assert view_keys("third_person_3")[1] not in step.keys()
-
-
-def test_reward_cameras_need_the_experts_views_and_a_target_on_them(net):
-    video = ExpertVideo(np.zeros((5, 32, 32, 3), np.uint8), np.zeros((5, 6)), envs.__path__[0])
-    with pytest.raises(ExpertVideoError, match=r"no expert view from reward cameras "
-                                               r"\['third_person_3'\]"):
-        alignment_target("embedding", video, ATNetEmbedding(net), ("third_person_3",))
-    with pytest.raises(ValueError, match="need reward.source=embedding"):
-        alignment_target("joints", video, None, ("third_person_3",))
-    with pytest.raises(ValueError, match="need a target on 'reward_embedding'"):
-        make_pour_env(ATNetEmbedding(net), alignment_target("joints", video), image_size=32,
-                      policy_camera="third_person_0", num_beads=4, max_episode_steps=4,
-                      layout_seed=5, reward_cameras=("third_person_3",))
 
 
 def test_weights_must_fit_the_trajectory():

@@ -77,38 +77,6 @@ def test_episode_rewards_score_each_step_against_the_same_expert_step():
                                rtol=1e-4, atol=1e-5)
 
 
-def test_reward_cameras_score_the_concatenated_views():
-    torch.manual_seed(0)
-    embedding = ATNetEmbedding(ATNet(backbone="small", image_size=32))
-    rng = np.random.default_rng(1)
-    frames, view = rng.integers(0, 256, (2, 6, 32, 32, 3), dtype=np.uint8)
-    reference = bench_reward.Episode(frames, np.zeros((6, 6), np.float32),
-                                     np.zeros((6, 7), np.float32), 1.0, 0, (view,))
-    target = bench_reward.embedding_target(reference, embedding, ("third_person_11",))
-    assert target.key == "reward_embedding"
-    reward = bench_reward.make_reward(target)
-    assert np.abs(bench_reward.episode_rewards(frames, embedding, reward, (view,))).max() < 1e-4
-    # the policy camera right, the reward camera one step late: only that view's distance counts
-    late = np.concatenate([view[:1], view[:-1]])
-    with torch.no_grad():
-        e = embedding.embed(torch.from_numpy(view))
-        both = torch.cat([embedding.embed(torch.from_numpy(frames)), e], -1)
-    scale = (both[1:] - both[:-1]).norm(dim=-1).mean()  # normalize: the expert's step distance
-    expected = (-(e[:-1] - e[1:]).norm(dim=-1) / scale).numpy()
-    np.testing.assert_allclose(bench_reward.episode_rewards(frames, embedding, reward, (late,)),
-                               expected, rtol=1e-4, atol=1e-5)
-
-
-def test_rollouts_render_each_reward_camera():
-    episode = bench_reward.rollout("expert", None, LAYOUT, CAMERA, SIZE, 3,
-                                   reward_cameras=("third_person_11",))
-    (view,) = episode.views
-    assert view.shape == episode.pixels.shape and not np.array_equal(view, episode.pixels)
-    alone = bench_reward.rollout("expert", None, LAYOUT, "third_person_11", SIZE, 3)
-    assert np.array_equal(alone.pixels, view)  # the same episode, seen from the other camera
-    np.testing.assert_array_equal(alone.joint_pos, episode.joint_pos)
-
-
 def test_end_to_end_writes_table_and_figure(tmp_path):
     torch.manual_seed(0)
     checkpoint = tmp_path / "net.pt"

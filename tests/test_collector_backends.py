@@ -259,27 +259,35 @@ PIPELINED = ("collector.backend=pipelined", f"collector.frames_per_batch={STEPS}
 
 def pipelined_batches(shared: Path, before: float, after: float) -> tuple[list, list, list]:
     """Two batches of the pipelined collector running the bare actor (no exploration noise).
-    After each batch the actor's weights are multiplied by ``before``, the next batch is asked
-    for, and they are multiplied by ``after``. Returns the batches and the actors as asked for
-    and as after."""
+    As each batch arrives the actor's weights are multiplied by ``before`` (the collector's
+    ``prepare`` of the next batch), the next batch is asked for, and once the batch is handed
+    over they are multiplied by ``after``. Returns the batches and the actors as asked for and
+    as after."""
     cfg = load_config(CONFIG, tiny(shared, shared / "runs", *PIPELINED), schema=DDPGConfig)
     expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
     checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
     envs = make_envs(cfg, checkpoint, expert)
     actor = make_agent(cfg, envs.eval)[0]
     envs.eval.close()
-    collector = make_collector(envs.train, actor, STEPS, 2 * STEPS, 0, backend="pipelined")
+    asked = []
+
+    def prepare(batch: int) -> None:
+        if batch == 0:  # the first batch is asked for with the actor as it is
+            return
+        with torch.no_grad():
+            for param in actor.parameters():
+                param.mul_(before)
+        asked.append(copy.deepcopy(actor))
+
+    collector = make_collector(envs.train, actor, STEPS, 2 * STEPS, 0, backend="pipelined",
+                               prepare=prepare)
     # the worker holds a copy: spawning did not move the actor's own tensors to shared memory
     assert not any(param.is_shared() for param in actor.parameters())
-    batches, asked, later = [], [], []
+    batches, later = [], []
     try:
-        for data in collector:
+        for data in collector:  # after the last batch the next weights are kept, not sent
             batches.append(data)
-            with torch.no_grad():
-                for param in actor.parameters():
-                    param.mul_(before)
-            asked.append(copy.deepcopy(actor))
-            collector.update_policy_weights_()  # after the last batch: kept, not sent
+            collector.update_policy_weights_()  # nothing: the next batch was asked for already
             with torch.no_grad():
                 for param in actor.parameters():
                     param.mul_(after)
@@ -325,18 +333,10 @@ def pendulum_actor():
     return TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
 
 
-def test_pipelined_refuses_a_batch_not_asked_for_and_a_stored_batch_of_another_run():
+def test_pipelined_refuses_a_stored_batch_of_another_run():
     with pytest.raises(ValueError, match="stored next batch is 3, the run resumes at batch 2"):
         PipelinedCollector(functools.partial(GymEnv, "Pendulum-v1"), pendulum_actor(), 10, 40,
                            0, seed=0, first_batch=2, in_flight={"batch": 3, "weights": {}})
-    collector = PipelinedCollector(functools.partial(GymEnv, "Pendulum-v1"), pendulum_actor(),
-                                   10, 40, 0, seed=0)
-    try:
-        with pytest.raises(RuntimeError, match="batch 1 was not asked for"):
-            for _ in collector:  # never asks for the next batch
-                pass
-    finally:
-        collector.shutdown()
 
 
 def test_null_address_starts_a_local_cluster_rather_than_joining_one():

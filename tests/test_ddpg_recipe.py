@@ -377,59 +377,6 @@ def test_compare_mode_runs_both_embeddings(shared, tmp_path):
     assert "| success rate (>= threshold) |" in (base / "comparison.md").read_text()
 
 
-REFRESH = ("refresh.every_frames=24", "refresh.iterations=2", "refresh.episodes=2")
-
-
-def test_refresh_runs_and_a_resumed_run_refreshes_as_an_uninterrupted_one(shared, tmp_path):
-    run_recipe(*tiny(shared, tmp_path, "run.name=r", *REFRESH))
-    state, stored = buffer_contents(tmp_path / "r")
-    refresh = state["refresh"]
-    assert refresh["count"] == 2 and len(refresh["frames"]) == 4 * STEPS  # at 24 and 48 frames
-    assert len(refresh["pool"]["episodes"]) == 2 and refresh["pool"]["added"] == 4
-    assert sorted(stored["frame_index"].tolist()) == list(range(4 * STEPS))
-    assert "pixels" not in stored.keys() and ("next", "pixels") not in stored.keys(True)
-    assert state["best_actor"]["reward_version"] == 2  # scored again after the last refresh
-    with open(tmp_path / "r" / "metrics.csv") as f:
-        refreshed = [int(r["step"]) for r in csv.DictReader(f) if r["refreshes"]]
-    assert refreshed == [2 * STEPS, 4 * STEPS]
-    assert json.loads((tmp_path / "r" / "throughput.json").read_text())["refresh_s"] > 0
-    saved = read_checkpoint(tmp_path / "r" / "reward_embedding.pt")
-    assert saved["refreshes"] == 2 and saved["cameras"]  # the start checkpoint's record kept
-    refreshed = load_embedding_net(saved).state_dict()
-    assert all(torch.equal(refreshed[k], v) for k, v in refresh["net"].items())
-
-    # stopped after the first refresh's checkpoint, then started again for the whole budget
-    run_recipe(*tiny(shared, tmp_path, "run.name=h", *REFRESH,
-                     f"collector.total_frames={2 * STEPS}"))
-    run_recipe(*tiny(shared, tmp_path, "run.name=h", *REFRESH))
-    resumed, resumed_stored = buffer_contents(tmp_path / "h")
-    assert eval_numbers(tmp_path / "h") == eval_numbers(tmp_path / "r")
-    assert (resumed_stored == stored).all()
-    for key, value in refresh["net"].items():
-        assert torch.equal(resumed["refresh"]["net"][key], value), key
-
-
-def test_selection_cameras_score_the_evaluations_and_choose_the_kept_actor(shared, tmp_path):
-    run_recipe(*tiny(shared, tmp_path, "run.name=sel", "eval.select_cameras=[third_person_3]",
-                     f"eval.every_frames={STEPS}"))
-    summary = json.loads((tmp_path / "sel" / "eval.json").read_text())
-    evaluations = summary["evaluations"]
-    assert [e["frames"] for e in evaluations] == [STEPS * k for k in range(1, 5)]
-    for e in evaluations:
-        assert e["selection_score"] == pytest.approx(
-            (e["mean_return"] + e["mean_return_third_person_3"]) / 2)
-        assert e["mean_return_third_person_3"] != e["mean_return"]
-    best = max(evaluations, key=lambda e: e["selection_score"])
-    assert summary["actor"] == f"best (evaluation score at {best['frames']} frames)"
-    state = load_training_state(tmp_path / "sel" / "checkpoint.pt")
-    assert state["best_actor"]["score"] == best["selection_score"]
-    assert len(summary["view_returns"]["third_person_3"]) == summary["episodes"]
-    with open(tmp_path / "sel" / "evaluations.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert [float(r["mean_return_third_person_3"]) for r in rows] == pytest.approx(
-        [e["mean_return_third_person_3"] for e in evaluations])
-
-
 def test_two_env_workers(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "run.name=two", "collector.num_workers=2",
                      f"collector.frames_per_batch={2 * STEPS}", "eval.every_frames=0"))
@@ -564,8 +511,6 @@ def test_the_shipped_embedding_fits_the_default_env():
     (["embedding.checkpoints.atnet=mine.pt"], []),
     (["reward.source=joints"], []),
     (["compare=true"], []),
-    (["reward.cameras=[third_person_3]"], []),
-    (["refresh.every_frames=4000"], []),
     (["collector.backend=multi_sync", "collector.num_collectors=2"], "shipped"),
 ])
 def test_the_shipped_ensemble_joins_only_the_shipped_embeddings_reward(overrides, members):
@@ -640,60 +585,8 @@ def test_an_expert_recorded_with_other_camera_specs_is_recorded_again(tmp_path):
         ensure_expert(cfg, {10007}, None)
 
 
-@pytest.mark.parametrize(("cameras", "extra", "message"), [
-    ("[third_person_0]", [], r"other than env.policy_camera=third_person_0.*not one: "
-                             r"\['third_person_0'\]"),
-    ("[unseen_0]", [], r"not one: \['unseen_0'\]"),
-    ("[third_person_3,third_person_3]", [], "one is repeated"),
-    ("[third_person_3]", ["reward.source=joints"], "needs reward.source=embedding"),
-    ("[third_person_3]", ["env.layout=random", "expert.video=mine.mp4"],
-     "a user's expert.video does not have"),
-])
-def test_reward_cameras_must_be_other_seen_cameras_of_a_recorded_expert(tmp_path, cameras, extra,
-                                                                          message):
-    with pytest.raises(ConfigError, match=message):
-        checked(tmp_path, f"reward.cameras={cameras}", *extra)
-
-
-@pytest.mark.parametrize(("cameras", "extra", "message"), [
-    ("[third_person_0]", [], r"eval.select_cameras=\['third_person_0'\]: expected distinct "
-                             r"cameras other than env.policy_camera.*'first_person'"),
-    ("[unseen_0]", [], r"not one: \['unseen_0'\]"),
-    ("[third_person_3,third_person_3]", [], "one is repeated"),
-    ("[third_person_3]", ["reward.source=state"], "needs reward.source=embedding"),
-    ("[third_person_3]", ["env.layout=random", "expert.video=mine.mp4"],
-     r"use eval.select_cameras=\[\] or expert.video=null"),
-    ("[third_person_3,third_person_6]", ["reward.cameras=[third_person_6]"],
-     r"\['third_person_6'\] already in reward.cameras"),
-    ("[third_person_3]", ["refresh.every_frames=100"], r"use eval.select_cameras=\[\] with "
-                                                       "refresh.every_frames"),
-])
-def test_selection_cameras_are_checked_before_anything_runs(tmp_path, cameras, extra, message):
-    with pytest.raises(ConfigError, match=message):
-        checked(tmp_path, f"eval.select_cameras={cameras}", *extra)
-
-
-@pytest.mark.parametrize(("extra", "message"), [
-    (["refresh.every_frames=0"], "positive integer"),
-    (["refresh.every_frames=-5"], "positive integer"),
-    (["refresh.every_frames=100", "reward.source=joints"], "needs reward.source=embedding"),
-    (["refresh.every_frames=100", "reward.cameras=[third_person_3]"], "reward.cameras=\\[\\]"),
-    (["refresh.every_frames=100", "collector.backend=multi_sync", "collector.num_collectors=2"],
-     "collector.backend=single"),
-    (["refresh.every_frames=100", "collector.backend=pipelined"], "collector.backend=single"),
-    (["refresh.every_frames=100", "refresh.camera=third_person_0"], "is the policy camera"),
-    (["refresh.every_frames=100", "refresh.iterations=0"], "refresh.iterations must be >= 1"),
-    (["refresh.every_frames=100", "refresh.lr=0"], "refresh.lr must be positive"),
-])
-def test_refresh_settings_are_checked_before_anything_runs(tmp_path, extra, message):
-    with pytest.raises(ConfigError, match=message):
-        checked(tmp_path, *extra)
-
-
 @pytest.mark.parametrize(("extra", "message"), [
     (["reward.source=joints"], "needs reward.source=embedding"),
-    (["reward.cameras=[third_person_3]"], r"reward.cameras=\[\]"),
-    (["refresh.every_frames=100"], "refresh.every_frames=null"),
     (["compare=true"], "compare=false"),
 ])
 def test_a_reward_ensemble_needs_the_policy_cameras_embedding_reward(tmp_path, extra, message):
@@ -720,56 +613,6 @@ def test_reward_ensemble_members_are_checked_before_anything_runs(tmp_path):
         checked(tmp_path, f"reward.ensemble=[{path}]")
 
 
-def test_a_refresh_interval_that_is_not_a_number_is_named(tmp_path):
-    with pytest.raises(ConfigError, match="refresh.every_frames"):
-        checked(tmp_path, "refresh.every_frames=often")
-    with pytest.raises(ConfigError, match="refresh.align_successes"):
-        checked(tmp_path, "refresh.align_successes=often")
-
-
-def test_an_aligned_refresh_needs_two_successful_demos(shared, tmp_path):
-    # the tiny demos' 4-step pours pour nothing: no successful demo to align the agent's with
-    assert not any(json.loads(m.read_text()).get("success")
-                   for m in (shared / "demos").glob("*/train/*/meta.json"))
-    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
-    result = subprocess.run(
-        [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=al", *REFRESH,
-                                            "refresh.align_successes=true")],
-        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
-    assert result.returncode != 0
-    assert 'ValueError: align_successes needs at least two sequences whose meta.json has ' \
-           '"success": true, got 0 of' in result.stderr
-    assert not (tmp_path / "al" / "checkpoint.pt").exists()  # before any learning
-
-
-@pytest.mark.parametrize(("option", "message"), [
-    ("reward.cameras=[third_person_3]", "reward camera .reward.cameras. 'third_person_3'"),
-    ("refresh.every_frames=100", "refresh camera .refresh.camera. 'first_person'"),
-    ("eval.select_cameras=[third_person_6]",
-     "selection camera .eval.select_cameras. 'third_person_6'"),
-])
-def test_embedding_trained_without_a_camera_the_run_needs(tmp_path, option, message):
-    path = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
-    checked(tmp_path, f"embedding.checkpoints.atnet={path}")
-    with pytest.raises(EmbeddingMismatchError, match=message):
-        checked(tmp_path, f"embedding.checkpoints.atnet={path}", option)
-
-
-def test_the_expert_is_recorded_from_every_reward_and_selection_camera(tmp_path):
-    cfg = load_config(CONFIG, tiny(tmp_path, tmp_path, "reward.cameras=[third_person_3]",
-                                   "eval.select_cameras=[third_person_9,first_person]"),
-                      schema=DDPGConfig)
-    check_inputs(cfg, ["atnet"])
-    expert = ensure_expert(cfg, set(), None)
-    assert list(expert.views) == ["third_person_3", "third_person_9", "first_person"]
-    view = expert.views["third_person_3"]
-    assert view.shape == expert.frames.shape and not np.array_equal(view, expert.frames)
-    other = load_config(CONFIG, tiny(tmp_path, tmp_path, "env.policy_camera=third_person_3"),
-                        schema=DDPGConfig)
-    alone = ensure_expert(other, set(), None)  # the same demo, recorded for that policy camera
-    assert np.array_equal(alone.frames, view) and np.array_equal(alone.joint_pos, expert.joint_pos)
-
-
 @pytest.mark.parametrize(("setting", "message"), [
     ("gpu", "env.embedding_device must be cpu, cuda, cuda:N or auto .cuda when available., "
             "got 'gpu'"),
@@ -781,10 +624,7 @@ def test_the_embedding_device_must_be_one_this_machine_has(tmp_path, setting, me
         checked(tmp_path, f"env.embedding_device={setting}")
 
 
-def test_a_refresh_and_ray_need_the_embeddings_on_the_cpu(tmp_path):
-    with pytest.raises(ConfigError, match="trains the reward's network on the CPU: it needs "
-                                          "env.embedding_device=cpu, got 'cuda'"):
-        checked(tmp_path, "env.embedding_device=cuda", "refresh.every_frames=100")
+def test_ray_needs_the_embeddings_on_the_cpu(tmp_path):
     with pytest.raises(ConfigError, match="Ray actors that ask for no GPU"):
         checked(tmp_path, "env.embedding_device=cuda", "collector.backend=ray")
 

@@ -80,6 +80,26 @@ def test_members_take_turns_and_the_collecting_policy_gets_the_members_weights()
     assert three.collecting == 2 and same_weights(collecting, three.actors[2])
 
 
+def test_ready_anneals_once_per_batch_loads_the_members_weights_and_repeats_nothing():
+    torch.manual_seed(0)
+    actors = [make_actor(3, SPEC, hidden_sizes=(8,)) for _ in range(2)]
+    learners = [Learner(a, make_critic(3, 2, hidden_sizes=(8,)), SPEC) for a in actors]
+    noise = make_exploration_policy(actors[0], SPEC, annealing_frames=100)
+    two = Population.around(actors, learners, noise, frames_per_batch=10)
+    scale = two.policy[-1].eps.clone()  # the OU noise's annealed factor
+    two.start_at(3)  # a resumed run: member 1's turn, no annealing
+    assert (two.batch, two.collecting) == (3, 1) and torch.equal(two.policy[-1].eps, scale)
+    with torch.no_grad():
+        for param in actors[0].parameters():
+            param.add_(1.0)  # learned since
+    two.ready(4)
+    annealed = two.policy[-1].eps.clone()
+    assert annealed < scale and two.collecting == 0
+    assert same_weights(two.policy[0], actors[0])
+    two.ready(4)  # asked for early by a pipelined collector, then readied again by the loop
+    assert torch.equal(two.policy[-1].eps, annealed)
+
+
 def test_a_batchs_finished_episodes_are_kept_with_the_member_whose_turn_it_was():
     steps = 4  # two episodes of two steps; the second ends the batch
     done = torch.tensor([[False], [True], [False], [True]])

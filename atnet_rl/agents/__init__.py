@@ -4,13 +4,11 @@
   state, the time feature and the expert-alignment reward (:func:`make_pour_env`).
 - :mod:`~atnet_rl.agents.reward_sources`: what the reward compares (embedding, joints, task
   state) and the expert's trajectory of it.
-- :mod:`~atnet_rl.agents.refresh`: the reward's embedding trained on the agent's rollouts during
-  RL, the expert re-embedded and the buffer's rewards recomputed (beyond the paper).
-- :mod:`~atnet_rl.agents.selection`: the evaluation's return seen from other cameras, which
-  actor the recipe keeps (``eval.select_cameras``, beyond the paper).
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
-- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the best actor and
-  the checkpoint.
+- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the run's counters
+  and the checkpoint.
+- :mod:`~atnet_rl.agents.evaluator`: the evaluations during training (in this process or the
+  background) and the final one, and the actor the run keeps.
 - :mod:`~atnet_rl.agents.population`: several actor-critic pairs that take turns collecting and
   all learn from one replay buffer (``population.size``, beyond the paper).
 - :mod:`~atnet_rl.agents.collectors`: the collector of each ``collector.backend`` (one process,
@@ -38,13 +36,13 @@ from atnet_rl.agents.collectors import (
     make_collector,
 )
 from atnet_rl.agents.ddpg import (
-    BestActor,
     Learner,
     Progress,
     TrainingCheckpoint,
     forced_per_update,
     strip_for_buffer,
 )
+from atnet_rl.agents.evaluator import BestActor, Evaluator
 from atnet_rl.agents.expert_video import (
     ExpertVideo,
     ExpertVideoError,
@@ -56,7 +54,6 @@ from atnet_rl.agents.expert_video import (
 from atnet_rl.agents.imitation_env import (
     EMBEDDING_KEY,
     NOT_FOR_BUFFER,
-    ExtraViews,
     SeededEpisodes,
     make_base_env,
     make_pour_env,
@@ -76,7 +73,6 @@ from atnet_rl.agents.reward_sources import (
     alignment_target,
     check_reward_source,
 )
-from atnet_rl.agents.selection import ViewReturn, selection_score
 from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 
@@ -88,9 +84,9 @@ __all__ = [
     "AlignmentTarget",
     "BestActor",
     "EvaluationResult",
+    "Evaluator",
     "ExpertVideo",
     "ExpertVideoError",
-    "ExtraViews",
     "Learner",
     "PipelinedCollector",
     "Population",
@@ -100,7 +96,6 @@ __all__ = [
     "ShortExpertVideoWarning",
     "StageTimer",
     "TrainingCheckpoint",
-    "ViewReturn",
     "alignment_target",
     "check_address_answers",
     "check_backend",
@@ -121,7 +116,6 @@ __all__ = [
     "read_video_frames",
     "record_expert_demo",
     "save_training_state",
-    "selection_score",
     "state_keys",
     "strip_for_buffer",
     "write_side_by_side_video",

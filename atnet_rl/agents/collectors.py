@@ -20,19 +20,21 @@ backend         what runs where
 
 In every backend the replay buffer and the learning stay in this process. After the learning of
 a batch the recipe calls ``collector.update_policy_weights_()``: the ``single`` collector runs
-the learner's policy object itself, the others receive its weights (the actor's parameters and
+the learner's policy object itself, the remote ones receive its weights (the actor's parameters and
 the exploration noise's annealing buffer) before they collect the next batch, through TorchRL's
 default weight-sync scheme for each (shared memory for ``multi_sync``, Ray's object store for
 ``ray``). The synchronous collectors wait for every worker's share of a batch, so each batch holds
 ``frames_per_batch / num_collectors`` frames of every collector, stacked in worker order.
-The ``pipelined`` collector is asked for batch ``b + 1`` as soon as batch ``b`` arrives, with the
-weights learned up to batch ``b - 1``: a lag of one batch, for the learning that runs meanwhile.
+The ``pipelined`` collector asks for batch ``b + 1`` itself as soon as batch ``b`` arrives, with
+the weights learned up to batch ``b - 1`` (its ``update_policy_weights_()`` does nothing): a lag
+of one batch, for the learning that runs meanwhile.
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import math
 import os
 import socket
 import time
@@ -48,6 +50,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 
+from atnet_rl.agents.throughput import StageTimer
 from atnet_rl.agents.worker import Worker
 from atnet_rl.config import ConfigError, InputError
 
@@ -182,6 +185,8 @@ def make_collector(
     seed: int = 0,
     first_batch: int = 0,
     in_flight: dict[str, Any] | None = None,
+    prepare: Callable[[int], None] | None = None,
+    timer: StageTimer | None = None,
 ) -> BaseCollector | PipelinedCollector:
     """The recipe's collector for ``backend`` (see the module docstring).
 
@@ -195,7 +200,8 @@ def make_collector(
         init_random_frames: frames of uniformly random actions first (0: none).
         backend: ``"single"``, ``"multi_sync"`` or ``"ray"``.
         cluster: where the ``ray`` backend's actors run (default: a local cluster).
-        seed, first_batch, in_flight: the ``pipelined`` backend's (:class:`PipelinedCollector`).
+        seed, first_batch, in_flight, prepare, timer: the ``pipelined`` backend's
+            (:class:`PipelinedCollector`).
     """
     if backend == "single":
         return Collector(env, policy, frames_per_batch=frames_per_batch,
@@ -208,7 +214,8 @@ def make_collector(
     if backend == "pipelined":
         (make_env,) = env
         return PipelinedCollector(make_env, policy, frames_per_batch, total_frames,
-                                  init_random_frames, seed, first_batch, in_flight)
+                                  init_random_frames, seed, first_batch, in_flight,
+                                  prepare=prepare, timer=timer)
     if backend != "ray":
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     from torch.distributed import DistError
@@ -266,9 +273,13 @@ class PipelinedCollector:
     """TorchRL's :class:`~torchrl.collectors.Collector` in a worker process, one batch ahead of
     the learner: batch ``b + 1`` is collected while the learner learns from batch ``b``.
 
-    The learner asks for each batch with :meth:`update_policy_weights_`, which hands the worker
-    a copy of the policy's weights as they are then (the recipe asks for batch ``b + 1`` as soon
-    as batch ``b`` arrives: with the weights learned up to batch ``b - 1``). Nothing is timed:
+    As batch ``b`` arrives, before it is handed to the learner, ``prepare(b + 1)`` readies the
+    policy for the next batch (the population's member whose turn it is) and the worker is asked
+    for batch ``b + 1`` with a copy of the policy's weights as they are then: those learned up
+    to batch ``b - 1``. Why not TorchRL's :class:`~torchrl.collectors.AsyncCollector`: it hands
+    over whichever batch is ready with whatever weights the worker last received, so which
+    weights collect a batch depends on timing and a run cannot be replayed or resumed to the
+    same numbers; here nothing is timed:
     which weights collect which batch is fixed by the schedule, and the worker seeds torch for
     batch ``b`` from ``(seed, b)`` (:func:`batch_seed`), so a run gives the same numbers every
     time. :meth:`state_dict` is the next batch and the weights it is (or, after the last batch,
@@ -286,6 +297,8 @@ class PipelinedCollector:
         first_batch: the index of the first batch (a resumed run's batches so far).
         in_flight: a resumed run's :meth:`state_dict`: its first batch is asked for with the
             weights stored there instead of the policy's.
+        prepare: called with a batch's index just before it is asked for (None: nothing).
+        timer: adds the worker's seconds on each batch to its ``collect_worker`` stage.
         num_threads: torch intra-op threads of the worker.
 
     Raises:
@@ -295,16 +308,18 @@ class PipelinedCollector:
     def __init__(self, make_env: Callable[[], EnvBase], policy: TensorDictModuleBase,
                  frames_per_batch: int, total_frames: int, init_random_frames: int, seed: int,
                  first_batch: int = 0, in_flight: dict[str, Any] | None = None,
-                 num_threads: int = 1) -> None:
+                 num_threads: int = 1, prepare: Callable[[int], None] | None = None,
+                 timer: StageTimer | None = None) -> None:
         if in_flight is not None and in_flight["batch"] != first_batch:
             raise ValueError(f"the stored next batch is {in_flight['batch']}, the run resumes "
                              f"at batch {first_batch}")
         self.policy = policy
-        self.end = first_batch - (-total_frames // frames_per_batch)  # Collector's ceil
+        self.end = first_batch + math.ceil(total_frames / frames_per_batch)  # as Collector's
         self.next: dict[str, Any] | None = in_flight
         self._asked = first_batch  # batches asked for so far, counted from 0
         self._received = first_batch
-        self.batch_seconds = 0.0  # the worker's time on the last batch received
+        self._prepare = prepare or (lambda batch: None)
+        self._timer = timer or StageTimer()
         # A copy: spawning pickles a module's tensors into shared memory, and the worker's
         # policy would then change whenever the learner's does, in the middle of a batch.
         self._worker = Worker(
@@ -319,25 +334,29 @@ class PipelinedCollector:
             self._worker.send((self.next["batch"], self.next["weights"]))
             self._asked += 1
 
-    def update_policy_weights_(self) -> None:
-        """Asks for the next batch, collected with a copy of the policy's weights as they are
-        now (after the last batch: only keeps them, for :meth:`state_dict`)."""
+    def _ask_next(self) -> None:
+        """Asks for the next batch, collected with a copy of the policy's weights once
+        ``prepare`` has readied it (after the last batch: only keeps them, for
+        :meth:`state_dict`)."""
+        self._prepare(self._asked)
         self.next = {"batch": self._asked,
                      "weights": {k: v.clone() for k, v in self.policy.state_dict().items()}}
         self._ask()
 
+    def update_policy_weights_(self) -> None:
+        """Nothing: each batch is asked for with its weights as the one before it arrives."""
+
     def __iter__(self) -> Iterator[TensorDictBase]:
         if self._asked == self._received:
-            self.update_policy_weights_()
+            self._ask_next()
         while self._received < self._asked:
-            batch, self.batch_seconds = self._worker.receive(
+            batch, seconds = self._worker.receive(
                 f"collector batch {self._received}",
                 "collector.backend=single collects in the learner's process")
+            self._timer.add("collect_worker", seconds)
             self._received += 1
+            self._ask_next()
             yield batch
-            if self._asked == self._received and self._received < self.end:
-                raise RuntimeError(f"batch {self._received} was not asked for: call "
-                                   "update_policy_weights_() once for every batch received")
 
     def state_dict(self) -> dict[str, Any] | None:
         """The next batch and its weights (``{"batch", "weights"}``; None before the first)."""
@@ -345,3 +364,23 @@ class PipelinedCollector:
 
     def shutdown(self) -> None:
         self._worker.close()
+
+
+def in_flight(collector: BaseCollector | PipelinedCollector) -> dict[str, Any] | None:
+    """What a checkpoint keeps of ``collector``: the batch a :class:`PipelinedCollector` asked
+    for and has not handed over, with its weights; None for the others, which ask for nothing
+    ahead."""
+    return collector.state_dict() if isinstance(collector, PipelinedCollector) else None
+
+
+def shutdown(collector: BaseCollector | PipelinedCollector | None,
+             env: EnvBase | Sequence[Callable[[], EnvBase]], num_threads: int) -> None:
+    """Stops ``collector`` (None: a run that had nothing left to collect) and closes ``env``
+    where it lives in this process (the other backends' envs lived in their workers); this
+    process's torch threads go back to ``num_threads``, the count before the collector was
+    built (MultiSyncCollector's construction and shutdown change it)."""
+    if collector is not None:
+        collector.shutdown()
+    torch.set_num_threads(num_threads)
+    if isinstance(env, EnvBase):
+        env.close(raise_if_closed=False)

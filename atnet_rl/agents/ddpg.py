@@ -14,7 +14,6 @@ the counters, the episode history and torch's RNG.
 
 from __future__ import annotations
 
-import copy
 import math
 import shutil
 from collections.abc import Mapping, Sequence
@@ -29,6 +28,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorSpec
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from atnet_rl.agents.training_state import load_training_state, save_training_state
+from atnet_rl.config import ConfigError
 from atnet_rl.files import fsync_path, remove_temp_files
 from atnet_rl.nets.checkpoint import CheckpointError
 from atnet_rl.replay import check_data_dir, load_buffer, save_buffer
@@ -195,42 +195,6 @@ class Learner:
 
 
 @dataclass
-class BestActor:
-    """The actor weights with the highest evaluation score so far (``None`` before any): the
-    recipe offers each evaluation's ``selection_score``, its mean return unless
-    ``eval.select_cameras`` adds other views (:mod:`atnet_rl.agents.selection`).
-
-    ``reward_version``: the refresh count of the reward its score was measured with (the
-    recipe scores it again after a refresh changed the reward)."""
-
-    score: float = -math.inf
-    frames: int = 0
-    weights: dict[str, torch.Tensor] | None = None
-    reward_version: int = 0
-    member: int = 0
-
-    def offer(self, weights: Mapping[str, torch.Tensor], score: float, frames: int,
-              member: int = 0) -> bool:
-        """Keeps a copy of the actor ``weights`` (a state dict; population ``member``'s at
-        ``frames``) if ``score`` beats the best; returns whether it did."""
-        if score <= self.score:
-            return False
-        self.score, self.frames, self.member = float(score), int(frames), int(member)
-        self.weights = copy.deepcopy(dict(weights))
-        return True
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"score": self.score, "frames": self.frames, "weights": self.weights,
-                "reward_version": self.reward_version, "member": self.member}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.score, self.frames = float(state["score"]), int(state["frames"])
-        self.weights = state["weights"]
-        self.reward_version = int(state.get("reward_version", 0))
-        self.member = int(state.get("member", 0))
-
-
-@dataclass
 class Progress:
     """The counters and histories of a run (all of it goes into the checkpoint)."""
 
@@ -262,13 +226,11 @@ class Progress:
         """Keeps an evaluation made at ``frames`` (``None``: the current frame count; one run in
         the background is kept when its result arrives, later): ``members`` holds each population
         member's :meth:`EvaluationResult.summary` (one for a plain run), and the row holds
-        ``member``'s numbers, each other camera's mean return as ``mean_return_<camera>``.
-        With several members the row also names ``member`` and holds every member's numbers as
-        ``member<k>_<key>``. Returns the row's numbers as ``eval_*`` metrics and ``eval_frames``."""
+        ``member``'s numbers. With several members the row also names ``member`` and holds
+        every member's numbers as ``member<k>_<key>``. Returns the row's numbers as ``eval_*``
+        metrics and ``eval_frames``."""
         summary = members[member]
         row = {key: summary[key] for key in EVALUATION_KEYS}
-        row.update({f"mean_return_{name}": value
-                    for name, value in summary.get("mean_view_returns", {}).items()})
         if len(members) > 1:
             row["member"] = member
             row.update({f"member{k}_{key}": each[key]
@@ -343,6 +305,37 @@ class TrainingCheckpoint:
     def peek(self) -> dict[str, Any]:
         """The stored state, restoring nothing."""
         return load_training_state(self.path)
+
+    def resumable(self, population_size: int, background: bool,
+                  embedding_digest: str | None = None) -> dict[str, Any] | None:
+        """The stored state, once checked to be one a run can continue: a readable checkpoint
+        naming a buffer of data inside ``run_dir``, of a population of ``population_size``, an
+        evaluation under way only where one can run (``background``), and, given, trained with
+        the embedding (and reward ensemble) whose files hash to ``embedding_digest``; None for
+        a new run. Reads only.
+
+        Raises:
+            ConfigError: the run's config cannot continue this checkpoint (the message names
+                the key); :class:`~atnet_rl.nets.checkpoint.CheckpointError`: it is unreadable.
+        """
+        if not self.exists():
+            return None
+        stored = self.peek()
+        self.buffer_dir(stored)
+        stored_size = 1 + sum(key.startswith("learner_") for key in stored)
+        if stored_size != population_size:
+            raise ConfigError(f"{self.path} holds a population of {stored_size}, the config "
+                              f"asks for population.size={population_size}: use another "
+                              "run.name")
+        if stored.get("pending_evaluation") is not None and not background:
+            raise ConfigError(f"{self.path} holds an evaluation that was running in the "
+                              "background: resume with eval.background=true")
+        if embedding_digest is not None \
+                and stored.get("embedding_digest", embedding_digest) != embedding_digest:
+            raise ConfigError(f"{self.path} was trained with another embedding (or reward "
+                              "ensemble) than this run's (its states and rewards would not "
+                              "match): use another run.name")
+        return stored
 
     def buffer_dir(self, state: Mapping[str, Any]) -> Path:
         """The replay buffer directory ``state`` (:meth:`peek`) names, once checked to lie in

@@ -24,7 +24,7 @@ __all__ = [
     "BufferConfig", "CollectorConfig", "DDPGConfig", "DemoCounts", "DemosConfig",
     "EmbeddingCheckpoints", "EmbeddingConfig", "EnvConfig", "EvalConfig", "ExpertConfig",
     "ExplorationConfig", "LoggerConfig", "LossConfig", "NetworkConfig", "OptimConfig",
-    "PopulationConfig", "RayConfig", "RefreshConfig", "RewardConfig", "RunConfig", "StateConfig",
+    "PopulationConfig", "RayConfig", "RewardConfig", "RunConfig", "StateConfig",
 ]  # fmt: skip
 
 
@@ -107,21 +107,10 @@ class ExpertConfig:
 @dataclass
 class RewardConfig:
     source: str = MISSING
-    cameras: list[str] = MISSING
     ensemble: list[str] | None = MISSING
     scale: float = MISSING
     window: int = MISSING
     normalize: bool = MISSING
-
-
-@dataclass
-class RefreshConfig:
-    every_frames: int | None = MISSING
-    camera: str = MISSING
-    iterations: int = MISSING
-    episodes: int = MISSING
-    lr: float = MISSING
-    align_successes: bool = MISSING
 
 
 @dataclass
@@ -209,7 +198,6 @@ class EvalConfig:
     every_frames: int = MISSING
     background: bool = MISSING
     keep_best: bool = MISSING
-    select_cameras: list[str] = MISSING
     final_episodes: int = MISSING
     success_threshold: float = MISSING
     video_fps: float = MISSING
@@ -229,7 +217,6 @@ class DDPGConfig:
     embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    refresh: RefreshConfig = field(default_factory=RefreshConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)

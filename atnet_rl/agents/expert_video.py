@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +52,7 @@ class ExpertVideo:
     """Frames ``uint8 [T, H, W, 3]`` (RGB) of the expert video, its joints if known, its source.
 
     ``timing`` says which source frames were kept (resampling to the env's rate) and ``report``
-    says it in one line, with the span of the video that one episode uses. ``views``: the same
-    episode's frames from other cameras, by camera name (the recipe's ``reward.cameras``).
+    says it in one line, with the span of the video that one episode uses.
     """
 
     frames: np.ndarray
@@ -61,7 +60,6 @@ class ExpertVideo:
     source: Path
     timing: VideoTiming | None = None
     report: str = ""
-    views: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def read_video_frames(path: str | os.PathLike) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,51 +17,37 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
+from torchrl.collectors import BaseCollector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.data.postprocs import MultiStep
 from torchrl.envs import TransformedEnv
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
 from atnet_rl.agents.background_eval import BackgroundEvaluator, EvaluationSettings
-from atnet_rl.agents.collectors import RayCluster
-from atnet_rl.agents.ddpg import Learner, forced_per_update
+from atnet_rl.agents.collectors import PipelinedCollector, RayCluster, make_collector
+from atnet_rl.agents.ddpg import Learner, Progress, forced_per_update
+from atnet_rl.agents.evaluator import Evaluator
 from atnet_rl.agents.expert_video import ExpertVideo, expert_scene_seed
-from atnet_rl.agents.imitation_env import (
-    WORKER_SEED_STRIDE,
-    make_pour_env,
-    make_worker_env,
-    view_keys,
-)
+from atnet_rl.agents.imitation_env import WORKER_SEED_STRIDE, make_pour_env, make_worker_env
 from atnet_rl.agents.population import Population
-from atnet_rl.agents.refresh import EmbeddingRefresh
-from atnet_rl.agents.reward_sources import (
-    ENSEMBLE_KEY_PREFIX,
-    REWARD_EMBEDDING_KEY,
-    AlignmentTarget,
-    alignment_target,
-)
-from atnet_rl.agents.selection import ViewReturn
-from atnet_rl.data import open_split
+from atnet_rl.agents.reward_sources import ENSEMBLE_KEY_PREFIX, AlignmentTarget, alignment_target
+from atnet_rl.agents.throughput import StageTimer
 from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.replay import make_replay_buffer
-from atnet_rl.train import load_embedding_config
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
+from atnet_rl.transforms import ATNetEmbedding
 
 
 @dataclass
 class Envs:
     """What :func:`make_envs` builds: the state's embedding ``net``, the ``train`` env (or the
-    collector processes' factories), the ``eval`` env, with ``refresh`` the ``reward_net``
-    that embeds for the reward alone (shared by both envs; ``None`` without refresh), and
-    without it ``eval_factory``, a picklable factory of the eval env for another process
-    (without the ``eval.select_cameras``)."""
+    collector processes' factories), the ``eval`` env and ``eval_factory``, a picklable factory
+    of the eval env for another process."""
 
     net: EmbeddingNet
     train: TransformedEnv | list[Callable[[], TransformedEnv]]
     eval: TransformedEnv
-    reward_net: EmbeddingNet | None = None
-    eval_factory: Callable[[], TransformedEnv] | None = None
+    eval_factory: Callable[[], TransformedEnv]
 
 
 def make_envs(
@@ -77,8 +64,6 @@ def make_envs(
     ``j``: ``g = i * num_workers + j``) is seeded ``seed + g * WORKER_SEED_STRIDE``, as worker
     ``g`` of one ParallelEnv would be.
 
-    With ``refresh.every_frames`` set, the reward embeds with a copy of the net (the one a
-    refresh trains) and the train env keeps its pixels and renders ``refresh.camera`` too.
     With ``ensemble`` (the members ``stages.ensemble_sources`` names), both envs pay the worst
     case of the net's reward and each member's (:func:`make_reward_ensemble`).
 
@@ -88,13 +73,7 @@ def make_envs(
     """
     device = resolve_device(cfg.env.embedding_device)
     net = load_embedding_net(embedding_checkpoint).eval()
-    refresh = cfg.refresh.every_frames is not None
-    reward_net = copy.deepcopy(net).eval() if refresh else None
-    cameras = tuple(cfg.reward.cameras)
-    target = alignment_target(cfg.reward.source, expert,
-                              ATNetEmbedding(reward_net or net, device=device), cameras)
-    if refresh:
-        target = dataclasses.replace(target, key=REWARD_EMBEDDING_KEY)
+    target = alignment_target(cfg.reward.source, expert, ATNetEmbedding(net, device=device))
     common = dict(
         image_size=cfg.env.image_size, policy_camera=cfg.env.policy_camera,
         num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
@@ -102,7 +81,7 @@ def make_envs(
         time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
         terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
-        reward_normalize=cfg.reward.normalize, reward_cameras=cameras,
+        reward_normalize=cfg.reward.normalize,
         reward_ensemble=make_reward_ensemble(ensemble, expert, device),
     )
     # The other processes' factories get the ensemble's nets on the CPU (they are pickled,
@@ -113,10 +92,8 @@ def make_envs(
     workers, collectors = cfg.collector.num_workers, cfg.collector.num_collectors
     if cfg.collector.backend == "single":
         train_env = make_pour_env(
-            ATNetEmbedding(net, keep_pixels=refresh, device=device), target, seed=cfg.seed,
-            num_workers=workers,
-            first_episode=first_episode // workers, reward_net=reward_net,
-            extra_cameras=(cfg.refresh.camera,) if refresh else (), **common)
+            ATNetEmbedding(net, device=device), target, seed=cfg.seed, num_workers=workers,
+            first_episode=first_episode // workers, **common)
     else:
         train_env = [
             functools.partial(
@@ -127,12 +104,11 @@ def make_envs(
             for i in range(collectors)
         ]
     eval_env = make_pour_env(ATNetEmbedding(net, keep_pixels=True, device=device), target,
-                             reward_net=reward_net, extra_cameras=tuple(cfg.eval.select_cameras),
                              **common)
-    eval_factory = None if refresh else functools.partial(
+    eval_factory = functools.partial(
         make_worker_env, net.checkpoint(), target, seed=None, num_threads=cfg.num_threads,
         **elsewhere)
-    return Envs(net, train_env, eval_env, reward_net, eval_factory)
+    return Envs(net, train_env, eval_env, eval_factory)
 
 
 def make_reward_ensemble(
@@ -151,61 +127,26 @@ def make_reward_ensemble(
     return tuple(members)
 
 
-def make_selection(cfg: DictConfig, envs: Envs, expert: ExpertVideo) -> dict[str, ViewReturn]:
-    """The evaluation's return from each of ``eval.select_cameras`` (the eval env renders them),
-    with the state's network and the env's reward rule; empty when there are none."""
-    r = cfg.reward
-    device = resolve_device(cfg.env.embedding_device)
-    return {camera: ViewReturn(ATNetEmbedding(envs.net, device=device), expert.views[camera],
-                               view_keys(camera)[0], scale=r.scale, window=r.window,
-                               normalize=r.normalize)
-            for camera in cfg.eval.select_cameras}
+EVAL_SEED_OFFSET = 1_000_003  # start poses of the evaluations during training
 
 
-def make_refresh(cfg: DictConfig, envs: Envs, expert: ExpertVideo, dataset: Path | None,
-                 config_dir: Path, architecture: str) -> EmbeddingRefresh | None:
-    """The refresh of the reward's network (``refresh`` block; ``None`` when it is off), on the
-    demo dataset's train split and the train env's episodes seen from ``refresh.camera``; the
-    batches and the loss's regulariser are the embedding trainer's (``config_dir``)."""
-    if envs.reward_net is None:
-        return None
-    if dataset is None:
-        raise ValueError("refresh.every_frames is set: the refresh needs the demo dataset "
-                         "(stages.ensure_demos)")
-    r, e = cfg.refresh, cfg.embedding
-    defaults = load_embedding_config(config_dir, architecture)
-    demos = open_split(dataset, defaults.data.train_split, cfg.env.image_size,
-                       "the refresh's demos")
-    rewards = [t for env in (envs.train, envs.eval) for t in env.transform
-               if isinstance(t, ExpertAlignmentReward)]
-    batches = -(-cfg.collector.total_frames // cfg.collector.frames_per_batch)
-    return EmbeddingRefresh(
-        envs.reward_net, rewards, expert.frames, demos, pixels_key="pixels",
-        view_key=view_keys(r.camera)[0], capacity=batches * cfg.collector.frames_per_batch,
-        iterations=r.iterations, episodes=r.episodes,
-        sequences_per_batch=e.sequences_per_batch or defaults.data.sequences_per_batch,
-        steps_per_sequence=e.steps_per_sequence or defaults.data.steps_per_sequence,
-        lr=r.lr, reg_lambda=defaults.loss.reg_lambda, gamma=cfg.loss.gamma, seed=cfg.seed,
-        align_successes=r.align_successes)
-
-
-def make_background_eval(cfg: DictConfig, envs: Envs, actor: torch.nn.Module,
-                         settings: EvaluationSettings) -> BackgroundEvaluator | None:
-    """The evaluations during training in a second process (``eval.background``); ``None``
-    when they run in the learner's process: background off, no evaluations during training,
-    or a reward they cannot see from there (``refresh.every_frames``, which changes it during
-    the run, and ``eval.select_cameras``, whose scores need the learner's networks)."""
-    if not evaluates_in_background(cfg) or envs.eval_factory is None:
-        return None
-    return BackgroundEvaluator(envs.eval_factory, actor, settings, num_threads=cfg.num_threads)
+def make_evaluator(cfg: DictConfig, envs: Envs, population: Population, expert: ExpertVideo,
+                   progress: Progress, timer: StageTimer) -> Evaluator:
+    """The run's evaluations (``eval`` block) and its kept actor: during training in a second
+    process with ``eval.background`` (and evaluations during training), else in this one."""
+    settings = EvaluationSettings(cfg.eval.episodes, cfg.env.max_episode_steps,
+                                  cfg.seed + EVAL_SEED_OFFSET, cfg.eval.success_threshold,
+                                  expert.joint_pos)
+    background = BackgroundEvaluator(envs.eval_factory, population.actors[0], settings,
+                                     num_threads=cfg.num_threads) \
+        if evaluates_in_background(cfg) else None
+    return Evaluator(envs.eval, population.actors, settings, progress, timer, background)
 
 
 def evaluates_in_background(cfg: DictConfig) -> bool:
     """Whether the run's evaluations during training run in a second process
-    (:func:`make_background_eval`)."""
-    e = cfg.eval
-    return bool(e.background and e.every_frames and not e.select_cameras
-                and cfg.refresh.every_frames is None)
+    (:func:`make_evaluator`)."""
+    return bool(cfg.eval.background and cfg.eval.every_frames)
 
 
 def make_cluster(cfg: DictConfig) -> RayCluster:
@@ -247,7 +188,23 @@ def make_population(cfg: DictConfig, env: TransformedEnv) -> Population:
     exploration noise (:class:`~atnet_rl.agents.population.Population`)."""
     agents = [make_agent(cfg, env) for _ in range(cfg.population.size)]
     return Population.around([actor for actor, _, _ in agents],
-                             [learner for _, _, learner in agents], agents[0][1])
+                             [learner for _, _, learner in agents], agents[0][1],
+                             cfg.collector.frames_per_batch)
+
+
+def make_train_collector(
+    cfg: DictConfig, envs: Envs, population: Population, frames: int, in_flight: dict | None,
+    timer: StageTimer,
+) -> BaseCollector | PipelinedCollector:
+    """The collector of ``collector.backend`` for the run's frames after ``frames`` (those a
+    resumed run has), running the population's policy; ``in_flight``: the pipelined backend's
+    stored next batch."""
+    c = cfg.collector
+    return make_collector(
+        envs.train, population.policy, c.frames_per_batch, c.total_frames - frames,
+        max(c.init_random_frames - frames, 0), backend=c.backend, cluster=make_cluster(cfg),
+        seed=cfg.seed, first_batch=frames // c.frames_per_batch, in_flight=in_flight,
+        prepare=population.ready, timer=timer)
 
 
 def updates_per_batch(cfg: DictConfig) -> int:
@@ -260,7 +217,7 @@ def total_updates(cfg: DictConfig) -> int:
     every batch that ends at or past ``collector.init_random_frames`` (the collector rounds
     ``total_frames`` up to whole batches)."""
     c = cfg.collector
-    batches = -(-c.total_frames // c.frames_per_batch)
+    batches = math.ceil(c.total_frames / c.frames_per_batch)
     learning = sum(1 for k in range(1, batches + 1)
                    if k * c.frames_per_batch >= c.init_random_frames)
     return updates_per_batch(cfg) * learning

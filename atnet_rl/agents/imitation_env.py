@@ -8,11 +8,7 @@ One env step, in order::
     TransformedEnv(Compose(                                                  in the main process
       InitTracker,             "is_init" for the Ornstein-Uhlenbeck noise
       StepCounter(N),          "step_count", truncation after N steps
-      [ATNetEmbedding,         pixels -> "reward_embedding" with a second network, the one a
-                               refresh trains (reward_net); pixels kept]
       ATNetEmbedding,          pixels -> "atnet_embedding" (pixels dropped unless kept)
-      [ATNetEmbedding,         pixels_<camera> -> one embedding per reward camera, then
-       CatTensors]             (atnet_embedding, those) -> "reward_embedding" (reward_cameras)
       TimeFeature(N),          "time_feature" = t / N          (state.time_feature=true)
       ExpertAlignmentReward,   "reward" = -||x(t) - X_expert(t)||, x the reward source's entry
                                [WorstCaseReward of it and one per reward_ensemble member, each
@@ -32,11 +28,6 @@ Layouts: ``layout_seed=s`` builds every episode in the scene of the expert video
 env's seeded generator, +-``envs.pour_env.START_JOINT_JITTER`` rad per joint), so that evaluation
 episodes are not copies of one another; ``None`` draws a new layout per episode.
 
-Reward cameras (``reward_cameras``, beyond the paper): the reward also compares what other seen
-cameras show with the expert's video from each of them, ``R_t = -||(e_t, e^1_t, ...) - (E_t,
-E^1_t, ...)||``, so that a pose that looks like the expert's from the policy camera alone (a cup
-on the target's rim, its beads hidden by its own wall) is paid as little as it deserves. The
-agent's state keeps the policy camera's embedding only.
 """
 
 from __future__ import annotations
@@ -61,7 +52,7 @@ from torchrl.envs import (
 )
 from torchrl.envs.gym_like import default_info_dict_reader
 
-from atnet_rl.agents.reward_sources import REWARD_EMBEDDING_KEY, AlignmentTarget
+from atnet_rl.agents.reward_sources import AlignmentTarget
 from atnet_rl.nets import EmbeddingNet, check_image_size, load_embedding_net
 from atnet_rl.transforms import (
     ATNetEmbedding,
@@ -78,13 +69,7 @@ WORKER_SEED_STRIDE = 1_000_000  # episode seeds of ParallelEnv worker i: seed + 
 # Entries the replay buffer does not need: the state is in "observation" (the reward source's
 # entry stays out too: rewards are computed once, at collection), and the collector's trajectory
 # ids restart with every collector, so a resumed run would store other ones.
-NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, REWARD_EMBEDDING_KEY, "collector",
-                  *PAPER_STATE_KEYS)
-
-
-def view_keys(camera: str) -> tuple[str, str]:
-    """The pixel entry and the embedding entry of reward camera ``camera``."""
-    return f"pixels_{camera}", f"{EMBEDDING_KEY}_{camera}"
+NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, "collector", *PAPER_STATE_KEYS)
 
 
 def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY) -> tuple[str, ...]:
@@ -154,23 +139,6 @@ class SeededEpisodes(gymnasium.Wrapper):
         return obs, reward, terminated, truncated, self._info(info)
 
 
-class ExtraViews(gymnasium.ObservationWrapper):
-    """Adds ``pixels_<camera>`` (uint8 ``[H, W, 3]``, the policy camera's size) for each of
-    ``cameras`` to a ``PourEnv``'s observations, rendered after every reset and step."""
-
-    def __init__(self, env: gymnasium.Env, cameras: tuple[str, ...]) -> None:
-        super().__init__(env)
-        pixels = env.observation_space["pixels"]
-        self.cameras = cameras
-        self.observation_space = gymnasium.spaces.Dict(
-            {**env.observation_space.spaces, **{view_keys(c)[0]: pixels for c in cameras}})
-
-    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        world = self.env.unwrapped
-        return {**observation,
-                **{view_keys(c)[0]: world.render_camera(c) for c in self.cameras}}
-
-
 def make_base_env(
     image_size: int = 64,
     policy_camera: str = "third_person_0",
@@ -180,11 +148,9 @@ def make_base_env(
     terminate_on_failure: bool = False,
     seed: int | None = None,
     first_episode: int = 0,
-    extra_cameras: tuple[str, ...] = (),
 ) -> GymWrapper:
     """One pour world as a TorchRL env: ``pixels``, ``joint_pos``, ``joint_vel`` and the info
-    entries ``beads_in_target`` (float32 scalar) and ``task_state`` (float32 [7]) in every step,
-    and ``pixels_<camera>`` for each of ``extra_cameras`` (:class:`ExtraViews`).
+    entries ``beads_in_target`` (float32 scalar) and ``task_state`` (float32 [7]) in every step.
 
     Module level and keyword-only in use so that ``functools.partial(make_base_env, ...)``
     pickles into :class:`~torchrl.envs.ParallelEnv` workers.
@@ -206,8 +172,6 @@ def make_base_env(
         terminate_on_failure=terminate_on_failure,
     )
     episodes = SeededEpisodes(env, seed, layout_seed, first_episode)
-    if extra_cameras:
-        episodes = ExtraViews(episodes, tuple(extra_cameras))
     wrapped = GymWrapper(episodes, from_pixels=False, pixels_only=False)
     spec = {
         "beads_in_target": Unbounded(shape=(), dtype=torch.float32),
@@ -234,17 +198,14 @@ def make_pour_env(
     reward_scale: float = 1.0,
     reward_window: int = 0,
     reward_normalize: bool = False,
-    reward_cameras: tuple[str, ...] = (),
-    reward_net: EmbeddingNet | None = None,
     reward_ensemble: tuple[tuple[EmbeddingNet, AlignmentTarget], ...] = (),
-    extra_cameras: tuple[str, ...] = (),
 ) -> TransformedEnv:
     """The agent's env (see the module docstring): pixels in, ``"observation"`` and reward out.
 
     Args:
         embedding (ATNetEmbedding): the embedding transform; one instance per env (a transform
             belongs to one env), several may share one network. The env's other networks
-            (``reward_cameras``' views, ``reward_net``, ``reward_ensemble``) run on its
+            (``reward_ensemble``'s) run on its
             :attr:`~atnet_rl.transforms.ATNetEmbedding.device` too.
         target (AlignmentTarget): what the reward compares (the entry and the expert's
             trajectory of it, :func:`atnet_rl.agents.alignment_target`).
@@ -262,19 +223,10 @@ def make_pour_env(
             with every transform in this process.
         reward_scale, reward_window, reward_normalize: ``scale``, ``window``, ``normalize`` of
             :class:`ExpertAlignmentReward`.
-        reward_cameras (tuple of str): other cameras whose embeddings enter the reward (see the
-            module docstring); ``target`` must then compare ``REWARD_EMBEDDING_KEY``, the
-            policy camera's expert trajectory and then each reward camera's, concatenated.
-        reward_net (EmbeddingNet, optional): a second network that embeds the policy camera's
-            pixels for the reward alone (into ``REWARD_EMBEDDING_KEY``; ``target`` must be on
-            it), while ``embedding`` stays the state's: the DDPG recipe's ``refresh`` trains it
-            during RL.
         reward_ensemble (tuple of (EmbeddingNet, AlignmentTarget)): other embeddings of the
             policy camera, each with its expert trajectory on its own entry; the reward is then
             the worst case of ``target``'s and theirs (:class:`WorstCaseReward`, the DDPG
             recipe's ``reward.ensemble``). Their entries do not leave the env.
-        extra_cameras (tuple of str): cameras rendered into ``pixels_<camera>`` each step and
-            passed through unembedded (the refresh's second view).
 
     Raises:
         atnet_rl.nets.ImageSizeError: the embedding network's image size is not the camera's.
@@ -282,24 +234,11 @@ def make_pour_env(
     check_image_size(embedding.image_size, image_size, "the env camera", "env.image_size")
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
-    reward_cameras = tuple(reward_cameras)
-    if reward_cameras and reward_net is not None:
-        raise ValueError("reward_cameras and reward_net cannot be combined")
-    if reward_net is not None and target.key != REWARD_EMBEDDING_KEY:
-        raise ValueError(f"a reward_net needs a target on {REWARD_EMBEDDING_KEY!r}, got "
-                         f"one on {target.key!r}")
     reward_ensemble = tuple(reward_ensemble)
-    if reward_ensemble and (reward_cameras or reward_net is not None):
-        raise ValueError("a reward_ensemble cannot be combined with reward_cameras or a reward_net")
     member_keys = [member.key for _, member in reward_ensemble]
     if len({target.key, *member_keys}) != len(member_keys) + 1:
         raise ValueError(f"the reward_ensemble's entries {member_keys} must be distinct and "
                          f"differ from the target's {target.key!r}")
-    if reward_cameras and target.key != REWARD_EMBEDDING_KEY:
-        raise ValueError(
-            f"reward cameras {list(reward_cameras)} need a target on {REWARD_EMBEDDING_KEY!r} "
-            f"(alignment_target with the expert's views), got one on {target.key!r}"
-        )
     make = functools.partial(
         make_base_env,
         image_size=image_size,
@@ -309,25 +248,13 @@ def make_pour_env(
         layout_seed=layout_seed,
         terminate_on_failure=terminate_on_failure,
         first_episode=first_episode,
-        extra_cameras=(*reward_cameras, *extra_cameras),
     )
     seeds = [None if seed is None else seed + i * WORKER_SEED_STRIDE for i in range(num_workers)]
     if num_workers == 1:
         base = make(seed=seeds[0])
     else:
         base = ParallelEnv(num_workers, make, create_env_kwargs=[{"seed": s} for s in seeds])
-    pixel_keys = [view_keys(c)[0] for c in reward_cameras]
-    embedding_keys = [view_keys(c)[1] for c in reward_cameras]
-    views = [
-        ATNetEmbedding(embedding.model, in_keys=pixel_keys, out_keys=embedding_keys,
-                       keep_pixels=embedding.keep_pixels, device=embedding.device),
-        CatTensors([EMBEDDING_KEY, *embedding_keys], out_key=REWARD_EMBEDDING_KEY,
-                   del_keys=False),
-        ExcludeTransform(*embedding_keys),
-    ] if reward_cameras else []
     # the other networks run where the state's does
-    refreshed = [ATNetEmbedding(reward_net, out_keys=[REWARD_EMBEDDING_KEY], keep_pixels=True,
-                                device=embedding.device)] if reward_net is not None else []
     members = [ATNetEmbedding(net, out_keys=[member.key], keep_pixels=True,
                               device=embedding.device)
                for net, member in reward_ensemble]
@@ -341,10 +268,8 @@ def make_pour_env(
     transforms = Compose(
         InitTracker(),
         StepCounter(max_episode_steps),
-        *refreshed,
         *members,
         embedding,
-        *views,
         *([TimeFeature(max_episode_steps, out_key=TIME_KEY, frequencies=time_frequencies)]
           if time_feature else []),
         reward,

@@ -11,11 +11,10 @@ Metrics of one evaluation (written to ``eval.json`` by the recipe):
   ``mean_t ||q_agent(t) - q_expert(min(t, T-1))||_2`` (radians, 6 joints), where ``q(0)`` is the
   reset state and ``q(t)`` the state after the ``t``-th action, for both trajectories; ``None``
   when the expert's joint trajectory is unknown (a user's own video).
-- ``mean_view_returns``: with ``scorers`` (the recipe's ``eval.select_cameras``), the mean over
-  episodes of each scorer's return (:class:`~atnet_rl.agents.selection.ViewReturn`: the
-  episode seen from another camera); per episode in ``view_returns``.
-- ``selection_score``: what the recipe keeps the best actor by,
-  :func:`~atnet_rl.agents.selection.selection_score` (``mean_return`` without scorers).
+- ``mean_view_returns``: with ``scorers``, the mean over episodes of each scorer's return (a
+  number of an episode's rollout); per episode in ``view_returns``.
+- ``selection_score``: what the recipe keeps the best actor by, the mean of ``mean_return`` and
+  each scorer's mean return (``mean_return`` without scorers).
 
 Examples:
     >>> import numpy as np
@@ -39,7 +38,6 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from atnet_rl.agents.selection import selection_score
 from atnet_rl.files import atomic_path
 
 
@@ -92,7 +90,7 @@ class EvaluationResult:
             "joint_distances": self.joint_distances,
             "view_returns": self.view_returns,
             "mean_view_returns": view_means,
-            "selection_score": selection_score(mean_return, view_means),
+            "selection_score": float(np.mean([mean_return, *view_means.values()])),
         }
 
 
@@ -132,8 +130,7 @@ def evaluate_policy(
             seed replays the same start poses (an env of
             :class:`~atnet_rl.agents.imitation_env.SeededEpisodes`).
         scorers (mapping, optional): name -> a function of an episode's rollout that returns a
-            number (:class:`~atnet_rl.agents.selection.ViewReturn`), kept per episode in
-            ``view_returns``.
+            number, kept per episode in ``view_returns``.
         progress (bool): show a progress bar of the episodes.
     """
     if episodes < 1:

@@ -52,13 +52,19 @@ class Population:
         policy: the collecting policy, ``TensorDictSequential(actor, noise)``: member 0's own
             actor when there is one member, a copy that :meth:`collect_with` loads otherwise.
 
-    ``collecting`` is the member whose weights the collecting policy holds (0 at first).
+        frames_per_batch: the frames of one collector batch, by which :meth:`ready` anneals the
+            exploration noise after each batch.
+
+    ``collecting`` is the member whose weights the collecting policy holds (0 at first), and
+    ``batch`` the collector batch the policy is ready for.
     """
 
     actors: list[TensorDictSequential]
     learners: list[Learner]
     policy: TensorDictSequential
+    frames_per_batch: int = 1
     collecting: int = field(default=0, init=False)
+    batch: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
         if not self.actors or len(self.actors) != len(self.learners):
@@ -73,13 +79,14 @@ class Population:
 
     @classmethod
     def around(cls, actors: list[TensorDictSequential], learners: list[Learner],
-               exploration_policy: TensorDictSequential) -> Population:
+               exploration_policy: TensorDictSequential, frames_per_batch: int = 1) -> Population:
         """The population that collects with ``exploration_policy`` (member 0's actor and the
         noise) when it has one member, else with the noise after a copy of member 0's actor."""
         if len(actors) == 1:
-            return cls(list(actors), list(learners), exploration_policy)
+            return cls(list(actors), list(learners), exploration_policy, frames_per_batch)
         return cls(list(actors), list(learners),
-                   TensorDictSequential(copy.deepcopy(actors[0]), exploration_policy[-1]))
+                   TensorDictSequential(copy.deepcopy(actors[0]), exploration_policy[-1]),
+                   frames_per_batch)
 
     @property
     def size(self) -> int:
@@ -97,6 +104,24 @@ class Population:
         if collecting is not self.actors[member]:
             collecting.load_state_dict(self.actors[member].state_dict())
         self.collecting = member
+
+    def start_at(self, batch: int) -> None:
+        """Readies the policy for collector batch ``batch`` without annealing: the batch a run
+        starts (or resumes) with."""
+        self.collect_with(self.member_of_batch(batch))
+        self.batch = batch
+
+    def ready(self, batch: int) -> None:
+        """Readies the policy for collector batch ``batch``, a later one than it is ready for:
+        the noise annealed by each batch since, then the actor of the member whose turn it is,
+        with its weights as they are now. Called again for the same batch it does nothing, so
+        that a collector that asks for a batch early (``PipelinedCollector``) and the loop that
+        readies it after learning agree."""
+        if batch == self.batch:
+            return
+        for _ in range(batch - self.batch):
+            self.policy[-1].step(self.frames_per_batch)
+        self.start_at(batch)
 
     def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
         """``count`` updates of every member on ``buffer``, each forcing the new transitions of

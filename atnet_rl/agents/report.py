@@ -6,7 +6,7 @@
   evaluation during training, against frames (the csv: every number of each evaluation).
 - ``reward_curve.png``: the paper's Fig. 5 (accumulated reward per training episode).
 - ``throughput.json``: env frames per second (collection alone, and with learning) and the wall
-  time of the collectors' start, collection, learning, evaluation and refreshes.
+  time of the collectors' start, collection, learning and evaluation.
 """
 
 from __future__ import annotations
@@ -20,11 +20,13 @@ import numpy as np
 from atnet_rl import viz
 from atnet_rl.agents.ddpg import EVALUATION_KEYS, Progress
 from atnet_rl.agents.expert_video import ExpertVideo
-from atnet_rl.agents.policy_evaluation import write_side_by_side_video
+from atnet_rl.agents.policy_evaluation import EvaluationResult, write_side_by_side_video
+from atnet_rl.agents.population import Population
 from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.files import atomic_open, write_json
 
-EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)  # then each selection camera's mean return
+EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)
+LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
 def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
@@ -45,11 +47,26 @@ def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
         "learning_s": learning,
         "eval_s": s.get("eval", 0.0),
         "eval_worker_s": s.get("eval_worker", 0.0),
-        "refresh_s": s.get("refresh", 0.0),
         "collector_start_s": s.get("collector_start", 0.0),
         "collect_worker_s": worker,
         "env_frames_per_second": frames / (worker or collect) if collect else 0.0,
         "frames_per_second_with_learning": frames / (collect + learning) if collect else 0.0,
+    }
+
+
+def run_summary(result: EvaluationResult, actor: str, progress: Progress,
+                population: Population, *, architecture: str, reward_source: str,
+                embedding_checkpoint: Path, expert: ExpertVideo) -> dict[str, Any]:
+    """``eval.json``: the final evaluation ``result`` of ``actor`` (which actor it was) and the
+    run's facts: its embedding's ``architecture`` (``EmbeddingNet.architecture``), reward,
+    expert, counts and every evaluation during training."""
+    return {
+        **result.summary(), "architecture": LABELS[architecture], "reward_source": reward_source,
+        "actor": actor, "embedding_checkpoint": str(embedding_checkpoint),
+        "expert_video": str(expert.source), "expert_frames": expert.report,
+        "frames": progress.frames, "updates": population.learners[0].updates,
+        "population": population.size, "train_episodes": len(progress.episodes),
+        "evaluations": progress.evaluations,
     }
 
 
@@ -71,9 +88,9 @@ def write_run_outputs(
     outputs["checkpoint"] = run_dir / "checkpoint.pt"
     if progress.evaluations:
         with atomic_open(run_dir / "evaluations.csv", newline="") as file:
-            views = dict.fromkeys(k for e in progress.evaluations for k in e
-                                  if k not in EVALUATION_COLUMNS)
-            writer = csv.DictWriter(file, [*EVALUATION_COLUMNS, *views])
+            members = dict.fromkeys(k for e in progress.evaluations for k in e
+                                    if k not in EVALUATION_COLUMNS)
+            writer = csv.DictWriter(file, [*EVALUATION_COLUMNS, *members])
             writer.writeheader()
             writer.writerows(progress.evaluations)
         outputs["evaluations"] = run_dir / "evaluations.csv"
@@ -149,10 +166,8 @@ def print_report(result: dict[str, Any]) -> None:
               + f", learning {format_seconds(t['learning_s'])}, "
               f"evaluation {format_seconds(t['eval_s'])}"
               + (f" (+ {format_seconds(t['eval_worker_s'])} in the background)"
-                 if t["eval_worker_s"] else "")
-              + (f", refreshes {format_seconds(t['refresh_s'])}" if t["refresh_s"] else ""))
-        for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint",
-                    "reward_embedding"):
+                 if t["eval_worker_s"] else ""))
+        for key in ("eval", "eval_curve", "reward_curve", "video", "metrics", "checkpoint"):
             if key in run:
                 print(f"  {key:<13} {run[key]}")
     if "comparison" in result:

@@ -43,8 +43,6 @@ from atnet_rl.transforms import ATNetEmbedding, embed_trajectory
 
 REWARD_SOURCES = ("embedding", "joints", "state")
 SOURCE_KEYS = {"embedding": "atnet_embedding", "joints": "joint_pos", "state": "task_state"}
-# The embedding with reward cameras: the policy camera's, then each reward camera's, concatenated.
-REWARD_EMBEDDING_KEY = "reward_embedding"
 # The embedding of ensemble member k (reward.ensemble) is "ensemble_embedding_<k>".
 ENSEMBLE_KEY_PREFIX = "ensemble_embedding_"
 
@@ -100,7 +98,6 @@ def expert_task_state(expert: ExpertVideo) -> np.ndarray:
 
 def alignment_target(
     source: str, expert: ExpertVideo, embedding: ATNetEmbedding | None = None,
-    cameras: tuple[str, ...] = (),
 ) -> AlignmentTarget:
     """The reward's target for ``source`` (see the module docstring).
 
@@ -109,25 +106,13 @@ def alignment_target(
         expert: the expert video (for ``joints`` / ``state``: a demo this project recorded).
         embedding: the embedding transform, needed for ``"embedding"`` (the expert frames go
             through it exactly as the env's observations do).
-        cameras: reward cameras (``reward.cameras``, ``embedding`` only): the trajectory is the
-            policy camera's expert embedding and then that of ``expert.views[c]`` for each
-            camera ``c``, concatenated, on ``REWARD_EMBEDDING_KEY``.
     """
     check_reward_source(source, user_video=False)
-    if cameras and source != "embedding":
-        raise ValueError(f"reward cameras {list(cameras)} need reward.source=embedding, "
-                         f"got {source!r}")
     if source == "embedding":
         if embedding is None:
             raise ValueError("reward.source=embedding needs the embedding transform")
-        missing = [c for c in cameras if c not in expert.views]
-        if missing:
-            raise ExpertVideoError(f"{expert.source}: no expert view from reward cameras "
-                                   f"{missing} (recorded views: {sorted(expert.views)})")
-        views = [expert.frames, *[expert.views[c] for c in cameras]]
-        trajectory = torch.cat([embed_trajectory(v, embedding) for v in views], dim=-1)
-        key = REWARD_EMBEDDING_KEY if cameras else SOURCE_KEYS[source]
-        return AlignmentTarget(source, key, trajectory)
+        trajectory = embed_trajectory(expert.frames, embedding)
+        return AlignmentTarget(source, SOURCE_KEYS[source], trajectory)
     if source == "joints":
         if expert.joint_pos is None:
             raise ExpertVideoError(

@@ -26,7 +26,6 @@ from atnet_rl.agents.expert_video import (
     record_expert_demo,
 )
 from atnet_rl.agents.factories import make_cluster
-from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
 from atnet_rl.config import ConfigError, InputError, MissingFileError
@@ -56,7 +55,6 @@ POSITIVE_FLOATS = ("reward.scale", "optim.lr_actor", "optim.lr_critic", "optim.u
                    "eval.video_fps", "collector.ray.sync_timeout_s")
 SEED_KEYS = ("seed", "expert.seed")
 SEED_END = 2**32  # numpy's seeds are 0 <= seed < 2**32
-LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
 class EmbeddingMismatchError(InputError):
@@ -110,10 +108,6 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
             f"expected one of {envs.SEEN_CAMERAS} (the paper's expert is seen in training)"
         )
-    check_view_cameras(list(cfg.reward.cameras), "reward.cameras", cfg.env.policy_camera,
-                       cfg.reward.source, cfg.expert.video is not None)
-    check_select_cameras(cfg)
-    check_refresh(cfg)
     check_embedding_device(cfg)
     if cfg.env.layout not in ("expert", "random"):
         raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
@@ -153,14 +147,6 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         try:
             check_embedding(load_embedding_net(checkpoint), name, cfg.env.image_size, str(path))
             check_cameras(checkpoint, cfg.env.policy_camera, str(path))
-            for camera in cfg.reward.cameras:
-                check_cameras(checkpoint, camera, str(path), role="reward camera (reward.cameras)")
-            for camera in cfg.eval.select_cameras:
-                check_cameras(checkpoint, camera, str(path),
-                              role="selection camera (eval.select_cameras)")
-            if cfg.refresh.every_frames is not None:
-                check_cameras(checkpoint, cfg.refresh.camera, str(path),
-                              role="refresh camera (refresh.camera)")
         except (EmbeddingMismatchError, ImageSizeError) as err:
             if cfg.embedding.checkpoints[name] is not None:
                 raise
@@ -314,9 +300,6 @@ def check_embedding_device(cfg: DictConfig) -> None:
         raise ConfigError(f"env.embedding_device must be {valid}, got {setting!r}") from None
     if device.type not in ("cpu", "cuda"):
         raise ConfigError(f"env.embedding_device must be {valid}, got {setting!r}")
-    if device.type == "cuda" and cfg.refresh.every_frames is not None:
-        raise ConfigError(f"refresh.every_frames trains the reward's network on the CPU: it "
-                          f"needs env.embedding_device=cpu, got {setting!r}")
     if device.type == "cuda" and cfg.collector.backend == "ray":
         raise ConfigError(f"collector.backend=ray runs its envs in Ray actors that ask for no "
                           f"GPU (Ray hides the GPUs from them): it needs "
@@ -349,46 +332,16 @@ def expert_camera(cfg: DictConfig) -> str:
     return cfg.expert.camera or cfg.env.policy_camera
 
 
-def check_refresh(cfg: DictConfig) -> None:
-    """Raises :class:`ConfigError` for a ``refresh`` block that cannot run (checked only when
-    ``refresh.every_frames`` is set, except the interval itself)."""
-    r = cfg.refresh
-    try:
-        check_refresh_every(r.every_frames)
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
-    if r.every_frames is None:
-        return
-    if cfg.reward.source != "embedding" or list(cfg.reward.cameras):
-        raise ConfigError(
-            "refresh trains the embedding the reward compares: it needs reward.source=embedding "
-            f"and reward.cameras=[], got reward.source={cfg.reward.source}, reward.cameras="
-            f"{list(cfg.reward.cameras)}"
-        )
-    if cfg.collector.backend != "single":
-        raise ConfigError("refresh trains the reward's network in this process, where only "
-                          f"collector.backend=single runs it; got {cfg.collector.backend}")
-    if r.camera == cfg.env.policy_camera:
-        raise ConfigError(f"refresh.camera={r.camera} is the policy camera; the agent's episodes "
-                          "need a second view (first_person, or another seen camera)")
-    for key in ("iterations", "episodes"):
-        if r[key] < 1:
-            raise ConfigError(f"refresh.{key} must be >= 1, got {r[key]}")
-    if not r.lr > 0:
-        raise ConfigError(f"refresh.lr must be positive, got {r.lr}")
-
-
 def ensemble_sources(cfg: DictConfig) -> list[Path]:
     """The reward ensemble's members: ``reward.ensemble``'s checkpoints, or with ``null`` the
     shipped members (:func:`atnet_rl.assets.shipped_ensemble`) where the run's reward is the
-    shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, no reward
-    cameras, refresh or ``compare``), and none otherwise."""
+    shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, not
+    ``compare``), and none otherwise."""
     if cfg.reward.ensemble is not None:
         return [Path(p) for p in cfg.reward.ensemble]
     shipped = (cfg.reward.source == "embedding" and not cfg.compare
                and cfg.embedding.architecture == "atnet"
-               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi_view(cfg))
-               and not list(cfg.reward.cameras) and cfg.refresh.every_frames is None)
+               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi_view(cfg)))
     return shipped_ensemble(multi_view(cfg)) if shipped else []
 
 
@@ -401,14 +354,11 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
     paths = ensemble_sources(cfg)
     if not paths:
         return
-    if (cfg.reward.source != "embedding" or list(cfg.reward.cameras) or cfg.compare
-            or cfg.refresh.every_frames is not None):
+    if cfg.reward.source != "embedding" or cfg.compare:
         raise ConfigError(
             "reward.ensemble takes the worst case of the policy camera's embedding rewards: it "
-            "needs reward.source=embedding, reward.cameras=[], refresh.every_frames=null and "
-            f"compare=false, got reward.source={cfg.reward.source}, reward.cameras="
-            f"{list(cfg.reward.cameras)}, refresh.every_frames={cfg.refresh.every_frames}, "
-            f"compare={cfg.compare}"
+            "needs reward.source=embedding and compare=false, got "
+            f"reward.source={cfg.reward.source}, compare={cfg.compare}"
         )
     resolved = [p.resolve() for p in paths]
     mine = {p.resolve() for p in own if p is not None}
@@ -427,60 +377,11 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
         check_cameras(checkpoint, cfg.env.policy_camera, str(path))
 
 
-def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source: str,
-                       user_video: bool, allowed: tuple[str, ...] | None = None) -> None:
-    """Raises :class:`ConfigError` unless config key ``key`` (``reward.cameras``,
-    ``eval.select_cameras``) names distinct cameras of ``allowed`` (the seen third-person ones
-    by default) other than the policy camera, for the embedding reward with an expert recorded
-    here."""
-    import envs
-
-    if not cameras:
-        return
-    allowed = envs.SEEN_CAMERAS if allowed is None else allowed
-    wrong = [c for c in cameras if c not in allowed or c == policy_camera]
-    if wrong or len(set(cameras)) != len(cameras):
-        raise ConfigError(
-            f"{key}={cameras}: expected distinct cameras other than "
-            f"env.policy_camera={policy_camera} (one of {list(allowed)})"
-            + (f"; not one: {wrong}" if wrong else "; one is repeated")
-        )
-    if source != "embedding":
-        raise ConfigError(f"{key} compares embeddings: it needs reward.source=embedding, got "
-                          f"{source}")
-    if user_video:
-        raise ConfigError(
-            f"{key} compares the agent with the expert seen from other cameras, which a user's "
-            f"expert.video does not have; use {key}=[] or expert.video=null"
-        )
-
-
-def check_select_cameras(cfg: DictConfig) -> None:
-    """Raises :class:`ConfigError` for ``eval.select_cameras`` that cannot score evaluations."""
-    import envs
-
-    cameras = list(cfg.eval.select_cameras)
-    # the first-person camera too: every demo pairs it with a seen one, so the embedding knows it
-    check_view_cameras(cameras, "eval.select_cameras", cfg.env.policy_camera, cfg.reward.source,
-                       cfg.expert.video is not None, (*envs.SEEN_CAMERAS, *envs.FIRST_PERSON))
-    if not cameras:
-        return
-    shared = sorted(set(cameras) & set(cfg.reward.cameras))
-    if shared:
-        raise ConfigError(f"eval.select_cameras={cameras}: {shared} already in reward.cameras "
-                          "(the evaluation return sees them)")
-    if cfg.refresh.every_frames is not None:
-        raise ConfigError("eval.select_cameras scores with the start embedding, which a refresh "
-                          "changes for the reward: use eval.select_cameras=[] with "
-                          "refresh.every_frames")
-
-
 def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
                   user_video: ExpertVideo | None) -> ExpertVideo:
     """The expert video: the user's, or one recorded from :func:`expert_camera` with a seed that
-    none of ``demo_seeds`` (the embeddings' training demos) is, and from each reward camera and
-    selection camera (``ExpertVideo.views``). A user's demo directory that names its seed must
-    not be one of ``demo_seeds`` either."""
+    none of ``demo_seeds`` (the embeddings' training demos) is. A user's demo directory that
+    names its seed must not be one of ``demo_seeds`` either."""
     if user_video is not None:
         seed = demo_seed(user_video.source) if user_video.source.is_dir() else None
         if seed in demo_seeds:
@@ -495,12 +396,7 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
             f"expert.seed={seed} is the seed of a demo the embedding trained on: the expert "
             "video must be one it never saw; pick another expert.seed"
         )
-    expert = _expert_from(cfg, expert_camera(cfg))
-    # The same episode from each reward camera: the seed fixes the scene, the start pose and the
-    # scripted expert's jitter, and rendering does not touch the physics.
-    expert.views = {c: _expert_from(cfg, c).frames
-                    for c in (*cfg.reward.cameras, *cfg.eval.select_cameras)}
-    return expert
+    return _expert_from(cfg, expert_camera(cfg))
 
 
 def _expert_from(cfg: DictConfig, camera: str) -> ExpertVideo:

@@ -90,14 +90,11 @@ reward:
   source: embedding         # embedding: the paper's -||E_env(t) - E_expert(t)||; joints: the expert demo's
                             # joint angles; state: its task state (cup position and tilt, bead fractions).
                             # joints and state are ceilings (a perfect embedding) and need a recorded expert
-  cameras: []               # other seen cameras whose view also enters the embedding reward (beyond the paper):
-                            # R_t = -||(e_t, e^c_t, ...) - (E_t, E^c_t, ...)||, the expert recorded from each;
-                            # the state keeps the policy camera only. Needs a recorded expert
   ensemble: null            # other embedding checkpoints (beyond the paper): R_t = min over the run's embedding
                             # and these of each one's reward of the policy camera, so a pose is paid only as
                             # much as the embedding it fools least says (reward hacking must fool them all).
                             # null: the shipped members (atnet_rl.assets.SHIPPED_ENSEMBLE) where the reward is
-                            # the shipped embedding's alone (no reward.cameras, refresh, compare), none
+                            # the shipped embedding's alone (not with compare=true), none
                             # otherwise; []: none, the paper's reward. Every backend: a multi_sync / ray
                             # collector process embeds with its own copy of each member
   scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)|| (a factor, no unit); 0.1 keeps the
@@ -106,19 +103,6 @@ reward:
   normalize: true           # divide by the expert's mean step distance: a constant factor (same optimum
                             # as the paper's reward) that brings rewards to O(1) whatever the embedding's scale
 
-refresh:                    # beyond the paper: the reward's embedding goes on training on the agent's own
-                            # rollouts during RL (atnet_rl.agents.refresh); the state keeps the first one
-  every_frames: null        # null: off (the paper's fixed embedding); N: a refresh every N frames, from
-                            # collector.init_random_frames on; the expert and the buffer's rewards follow
-  camera: first_person      # the agent's episodes' second view (the first is env.policy_camera), a camera
-                            # the embedding was trained on; the train env renders it each step
-  iterations: 300           # N-pair training iterations per refresh (embedding.sequences_per_batch x
-                            # embedding.steps_per_sequence pairs each, from the demos and the agent's episodes)
-  episodes: 48              # the agent's latest episodes in the refresh's training pool
-  lr: 3.0e-4                # Adam learning rate of the refresh (the embedding trained at 1e-3 from scratch)
-  align_successes: false    # true: the refresh's batches align the successful sequences by step (the
-                            # embedding's data.align_successes): the demos' successful ones and the agent's
-                            # episodes with >= 90% of the beads in are positives of each other at a step
 buffer:
   capacity: 100000          # transitions (embeddings + joints, no frames: ~0.5 kB each)
   batch_size: 128           # sampled transitions per update, the newest one included (CER)
@@ -197,15 +181,11 @@ eval:
   episodes: 10              # deterministic episodes of each evaluation during training (same start poses)
   every_frames: 2000        # evaluate every so many frames (0: only at the end)
   background: true          # run those evaluations in a second process while training goes on (the same
-                            # numbers; the learner waits only if one is not done by the next). In the
-                            # learner's process with refresh.every_frames or eval.select_cameras set
+                            # numbers; the learner waits only if one is not done by the next); false: in the
+                            # learner's process
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at), of any population member;
                             # false: member 0's last actor
-  select_cameras: []        # beyond the paper: other seen cameras (or first_person) that also score each evaluation for keep_best;
-                            # the score is the mean of the returns from the policy camera and from each of these
-                            # (same embedding and reward rule, the expert recorded from each). The eval env alone
-                            # renders them: training, reward and state are unchanged. Needs a recorded expert
   final_episodes: 10        # deterministic episodes of the final evaluation, from other start poses
   success_threshold: 0.7    # bead fraction for an episode to count as a successful pour
   video_fps: 20             # frame rate of the side-by-side video
