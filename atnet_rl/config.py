@@ -18,7 +18,7 @@ unknown key is an error that names the key and the nearest valid one, before any
 4. the other ``key=value`` overrides.
 
 With ``schema`` (a dataclass with one dataclass field per block, e.g.
-:class:`atnet_rl.agents.ddpg_config.DDPGConfig`), the config is an OmegaConf structured config:
+:class:`atnet_rl.ddpg_recipe.config.DDPGConfig`), the config is an OmegaConf structured config:
 the YAML file stays the documented source of every default (its leaves must be exactly the
 schema's, so the two cannot drift), the schema gives each key its type. Every layer is checked
 against it: ``"7"`` or ``7`` for an ``int`` key is ``7``, ``1e-3`` for a ``float`` key is

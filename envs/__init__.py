@@ -15,10 +15,11 @@ from envs.cameras import (
     CameraSpec,
     camera_spec,
 )
+from envs.dataset import DATASET_PRESETS, make_dataset, record_dataset_if_missing
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES
 from envs.pour_env import MAX_JOINT_VELOCITY, TASK_STATE_NAMES, TASK_STATE_SCALE, PourEnv
-from envs.recording import DATASET_PRESETS, make_dataset, record_dataset_if_missing, record_demo
+from envs.recording import record_demo
 
 __all__ = [
     "FIRST_PERSON",

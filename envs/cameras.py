@@ -24,6 +24,7 @@ arm and left each bead one or two pixels at 64 px.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,3 +131,23 @@ class CameraRenderer:
         )
         image = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
         return np.ascontiguousarray(image[:, :, :3])
+
+
+def demo_cameras(cameras: Sequence[str], index: int, count: int) -> tuple[str, ...]:
+    """The first-person camera and ``count`` of ``cameras`` for demo ``index``: the first one
+    round-robin (``cameras[index % len(cameras)]``), the others drawn without repeats from the
+    rest by a generator seeded with ``index``, so that over a dataset cameras of all yaws and
+    distances meet as anchor and positive (with a fixed stride, cameras of different residues
+    would never meet).
+
+    Examples:
+        >>> demo_cameras(["a", "b", "c", "d"], 1, 1)
+        ('first_person', 'b')
+        >>> len(set(demo_cameras(["a", "b", "c", "d"], 3, 3)))
+        4
+    """
+    count = min(count, len(cameras))
+    first = index % len(cameras)
+    rest = [c for k, c in enumerate(cameras) if k != first]
+    drawn = np.random.default_rng(index).choice(len(rest), count - 1, replace=False)
+    return (FIRST_PERSON[0], cameras[first], *(rest[k] for k in drawn))

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import envs
 from atnet_rl.config import parse_cli, run_cli
+from atnet_rl.embedding_trainer import compare_embeddings, load_embedding_config
 from atnet_rl.evaluation import ComparisonResult
-from atnet_rl.train import compare_embeddings, load_embedding_config
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 

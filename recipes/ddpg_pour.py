@@ -7,8 +7,8 @@
     python recipes/ddpg_pour.py expert.video=my_pour.mp4 env.layout=random
 
 Config: ``recipes/configs/ddpg_pour.yaml`` (every key commented). Stages, each reused when its
-output is under ``runs/``: demos -> expert video -> embedding (``atnet_rl.agents.stages``) -> DDPG
-(the loop below) -> evaluation. Outputs in ``runs/ddpg_pour/<run.name>/``: ``config.yaml``,
+output is under ``runs/``: demos -> expert video -> embedding (``atnet_rl.ddpg_recipe``) ->
+DDPG (the loop below) -> evaluation. Outputs in ``runs/ddpg_pour/<run.name>/``: ``config.yaml``,
 ``metrics.csv``, ``evaluations.csv``, ``eval.json``, ``reward_curve.png``, ``eval_curve.png``,
 ``eval_side_by_side.mp4``, ``checkpoint.pt`` (+ ``replay_buffer_<frames>/``), ``throughput.json``.
 A killed run resumes from ``checkpoint.pt`` when started again with the same ``run.name``.
@@ -16,6 +16,7 @@ A killed run resumes from ``checkpoint.pt`` when started again with the same ``r
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from collections.abc import Sequence
@@ -28,16 +29,16 @@ import tqdm
 from omegaconf import DictConfig
 
 from atnet_rl.agents import (
-    NOT_FOR_BUFFER,
     ExpertVideo,
     Progress,
     StageTimer,
     TrainingCheckpoint,
-    strip_for_buffer,
+    buffer_rows,
 )
 from atnet_rl.agents.collectors import in_flight, shutdown
-from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.factories import (
+from atnet_rl.config import load_config, run_cli, save_config, to_dict
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.ddpg_recipe.factories import (
     evaluates_in_background,
     make_buffer,
     make_envs,
@@ -46,8 +47,13 @@ from atnet_rl.agents.factories import (
     make_population,
     make_train_collector,
 )
-from atnet_rl.agents.report import print_report, run_summary, write_comparison, write_run_outputs
-from atnet_rl.agents.stages import (
+from atnet_rl.ddpg_recipe.report import (
+    print_report,
+    run_summary,
+    write_comparison,
+    write_run_outputs,
+)
+from atnet_rl.ddpg_recipe.stages import (
     check_inputs,
     checkpoint_seeds,
     dataset_seeds,
@@ -57,14 +63,24 @@ from atnet_rl.agents.stages import (
     ensure_embedding,
     ensure_expert,
 )
-from atnet_rl.config import load_config, run_cli, save_config, to_dict
 from atnet_rl.files import file_digest
-from atnet_rl.logging import RunLogger
 from atnet_rl.memory import peak_memory_bytes
+from atnet_rl.run_logger import RunLogger
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
 FINAL_EVAL_SEED_OFFSET = 2_000_003  # other start poses than the evaluations during training
+
+
+def log_evaluations(rows: list[dict[str, float]], logger: RunLogger, bar: tqdm.tqdm,
+                    step: int) -> int:
+    """Logs each evaluation's metrics at ``step`` (the frames when its result came in), shows
+    the last on the progress bar; returns how many there were."""
+    for row in rows:
+        logger.log(row, step=step)
+        bar.set_postfix(success=row["eval_success_rate"],
+                        beads=f"{row['eval_mean_beads_in_target']:.2f}")
+    return len(rows)
 
 
 def train_ddpg(
@@ -74,10 +90,7 @@ def train_ddpg(
     checkpoint, progress, timer = TrainingCheckpoint(run_dir), Progress(), StageTimer()
     ensemble = ensemble_sources(cfg)
     digest = "+".join(file_digest(p) for p in [embedding_checkpoint, *ensemble])
-    stored = checkpoint.resumable(cfg.population.size, evaluates_in_background(cfg), digest)
-    # Accepted: only now is the run directory written (a refused resume leaves it as it was).
-    run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint.clean()
+    stored = checkpoint.start(cfg.population.size, evaluates_in_background(cfg), digest)
     save_config(cfg, run_dir / "config.yaml")
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
@@ -90,6 +103,7 @@ def train_ddpg(
     parts = dict(exploration=population.policy[-1], progress=progress,
                  **population.learner_parts())
     state = checkpoint.load(buffer, **parts) if stored else {}
+    save = functools.partial(checkpoint.save, buffer, embedding_digest=digest, **parts)
     frames_per_batch, total_frames = cfg.collector.frames_per_batch, cfg.collector.total_frames
     if state:
         evaluator.load_state_dict(state)
@@ -99,26 +113,22 @@ def train_ddpg(
     logger = RunLogger(run_dir, project=cfg.logger.project, config=to_dict(cfg),
                        use_wandb=cfg.logger.use_wandb,
                        resume_step=progress.frames if state else None)
-    threads, collector = torch.get_num_threads(), None
-    if progress.frames < total_frames:  # none for a run resumed with its budget collected
-        with timer.stage("collector_start"):
-            collector = make_train_collector(cfg, envs, population, progress.frames,
-                                             state.get("collector_in_flight"), timer)
+    threads = torch.get_num_threads()
+    with timer.stage("collector_start"):  # None for a run resumed with its budget collected
+        collector = make_train_collector(cfg, envs, population, progress.frames,
+                                         state.get("collector_in_flight"), timer)
     if state:  # after the collector, which draws from torch's RNG when it is built
         torch.set_rng_state(state["torch_rng"])
     bar = tqdm.tqdm(total=total_frames, initial=progress.frames, desc="ddpg frames", unit="frame")
     start = time.perf_counter()
-    # Not `collector or ()`: truth-testing calls len(collector), which TorchRL 0.14.1's
-    # RayCollector cannot answer (it never sets requested_frames_per_batch).
+    # not `collector or ()`: TorchRL 0.14.1's RayCollector cannot answer the len() it calls
     for data in collector if collector is not None else ():
         timer.add("collect", time.perf_counter() - start)
         bar.update(data.numel())
-        member = population.member_of_batch(progress.frames // frames_per_batch)
-        for episode in progress.add_batch(data, member if population.size > 1 else None):
+        member = population.label_of_batch(progress.frames // frames_per_batch)
+        for episode in progress.add_batch(data, member):
             logger.log(episode, step=progress.frames)
-        if nstep is not None:  # batches end at episode ends, so no n-step target is cut short
-            data = nstep(data.clone() if data.ndim > 1 else data.unsqueeze(0))
-        buffer.extend(strip_for_buffer(data, NOT_FOR_BUFFER))
+        buffer.extend(buffer_rows(data, nstep))
         metrics: dict[str, float] = {}
         if progress.frames >= cfg.collector.init_random_frames:
             with timer.stage("learning"):
@@ -127,38 +137,25 @@ def train_ddpg(
             population.ready(progress.frames // frames_per_batch)
             collector.update_policy_weights_()
         done = progress.frames >= total_frames
-        with timer.stage("eval"):  # the last batch's waits for the background, for the checkpoint
-            if cfg.eval.every_frames and progress.frames % cfg.eval.every_frames < frames_per_batch:
-                evaluations = evaluator.evaluate(progress.frames)
-            else:
-                evaluations = []
-            evaluations += evaluator.finish() if done else []
-        for row in evaluations:
-            logger.log(row, step=progress.frames)
-            bar.set_postfix(success=row["eval_success_rate"],
-                            beads=f"{row['eval_mean_beads_in_target']:.2f}")
+        with timer.stage("eval"):
+            log_evaluations(evaluator.after_batch(progress.frames, done), logger, bar,
+                            progress.frames)
         logger.log(metrics, step=progress.frames)
         progress.seconds = timer.state_dict()
         if progress.frames % cfg.run.checkpoint_every_frames < frames_per_batch or done:
-            checkpoint.save(buffer, progress.frames, embedding_digest=digest,
-                            collector_in_flight=in_flight(collector), **evaluator.state_dict(),
-                            **parts)
+            save(progress.frames, collector_in_flight=in_flight(collector),
+                 **evaluator.state_dict())
         start = time.perf_counter()
-    bar.close()
     shutdown(collector, envs.train, threads)
-    if evaluator.background is not None and evaluator.background.pending is not None:
-        with timer.stage("eval"):  # resumed with a budget that ended at the checkpoint
-            for row in evaluator.finish():
-                logger.log(row, step=progress.frames)
-        progress.seconds = timer.state_dict()
-        checkpoint.save(buffer, progress.frames, embedding_digest=digest, collector_in_flight=None,
-                        **evaluator.state_dict(), **parts)
-    evaluator.close()
-
+    with timer.stage("eval"):  # a run resumed with its budget collected: the one under way
+        if log_evaluations(evaluator.finish(), logger, bar, progress.frames):
+            progress.seconds = timer.state_dict()
+            save(progress.frames, collector_in_flight=None, **evaluator.state_dict())
+    bar.close()
     with timer.stage("eval"):  # the kept actor (the agent's own reward; the beads are not used)
         result, actor = evaluator.final(cfg.eval.final_episodes,
                                         cfg.seed + FINAL_EVAL_SEED_OFFSET, cfg.eval.keep_best)
-    envs.eval.close()
+    evaluator.close()
     summary = run_summary(result, actor, progress, population, architecture=envs.net.architecture,
                           reward_source=cfg.reward.source,
                           embedding_checkpoint=embedding_checkpoint, expert=expert)

@@ -21,9 +21,9 @@ from pathlib import Path
 
 from atnet_rl.config import parse_cli, run_cli
 from atnet_rl.distributed import resolve_device
+from atnet_rl.embedding_trainer import load_embedding_config
 from atnet_rl.evaluation import evaluate_checkpoints, evaluation_options, markdown_table
 from atnet_rl.evaluation.tables import percent
-from atnet_rl.train import load_embedding_config
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 

@@ -1,12 +1,12 @@
 """Record the pour world's multi-view demo dataset (``envs.make_dataset``).
 
 Arguments are ``key=value`` pairs naming ``envs.make_dataset`` parameters or demo counts of
-``envs.recording.DatasetPreset`` (``train``, ``train_failed``, ``train_play``, ``val``, ``test``,
+``envs.dataset.DatasetPreset`` (``train``, ``train_failed``, ``train_play``, ``val``, ``test``,
 ``test_unseen``), which replace those of ``preset``; demos already under ``root`` are kept, so a
 rerun finishes an interrupted one, and adding play demos to a recorded dataset records only them.
 
 ``train_play=N`` adds N play demos to train (random and perturbed-expert arm motions, half each,
-from the seen cameras; see ``envs.recording``), so that the embedding also sees poses that are not
+from the seen cameras; see ``envs.play``), so that the embedding also sees poses that are not
 the expert's.
 
 Examples:
@@ -28,7 +28,7 @@ if str(ROOT) not in sys.path:  # `python recipes/make_demos.py` from a checkout 
     sys.path.insert(0, str(ROOT))
 
 import envs  # noqa: E402
-from envs.recording import DATASET_PRESETS, DatasetPreset  # noqa: E402
+from envs.dataset import DATASET_PRESETS, DatasetPreset  # noqa: E402
 
 DEFAULT_ROOT = "runs/datasets/pour"
 COUNTS = [f.name for f in dataclasses.fields(DatasetPreset)]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import envs
 from atnet_rl.config import parse_cli, run_cli
-from atnet_rl.train import TrainResult, load_embedding_config, train_embedding
+from atnet_rl.embedding_trainer import TrainResult, load_embedding_config, train_embedding
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "embedding"
 

@@ -446,7 +446,7 @@ def test_learning_rates_follow_the_half_cosine_and_a_resumed_learner_continues_i
 
 
 def test_total_updates_counts_the_batches_that_learn():
-    from atnet_rl.agents.factories import total_updates
+    from atnet_rl.ddpg_recipe.factories import total_updates
 
     cfg = OmegaConf.create({"optim": {"utd_ratio": 0.5}, "collector": {
         "total_frames": 20000, "frames_per_batch": 80, "init_random_frames": 1000}})

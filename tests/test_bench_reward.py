@@ -1,8 +1,9 @@
-"""recipes/bench_reward.py: its statistics and targets on constructed cases, the hack group and the
-ceilings on real (tiny) rollouts, and tiny end-to-end runs."""
+"""The reward check (atnet_rl.evaluation.reward_check): its statistics and targets on constructed
+cases, the hack group and the ceilings on real (tiny) rollouts, and tiny end-to-end runs of its
+command line, recipes/bench_reward.py."""
 
+import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,43 +12,52 @@ import torch
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from atnet_rl.evaluation import reward_check
+from atnet_rl.files import torch_save
+from atnet_rl.nets import ATNet
+from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
+from envs.recording import camera_specs
+from envs.scene import EARLIER_RENDERING
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-import bench_reward  # noqa: E402
 
-from atnet_rl.files import torch_save  # noqa: E402
-from atnet_rl.nets import ATNet  # noqa: E402
-from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward  # noqa: E402
-from envs.recording import camera_specs  # noqa: E402
-from envs.scene import EARLIER_RENDERING  # noqa: E402
+def load_cli(name: str):
+    """A recipe's command-line module, loaded from its file (recipes/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "recipes" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+bench_reward = load_cli("bench_reward")
 
 
 def test_auc_counts_ordered_pairs_and_half_ties():
     returns = np.array([-1.0, -2.0, -3.0, -2.0])
     success = np.array([True, True, False, False])
     # pairs (success, failure): (-1,-3) (-1,-2) (-2,-3) win, (-2,-2) ties -> (3 + 0.5) / 4
-    assert bench_reward.auc(returns, success) == 0.875
-    assert bench_reward.auc(returns, ~success) == 0.125
-    assert np.isnan(bench_reward.auc(returns, np.zeros(4, bool)))
+    assert reward_check.auc(returns, success) == 0.875
+    assert reward_check.auc(returns, ~success) == 0.125
+    assert np.isnan(reward_check.auc(returns, np.zeros(4, bool)))
 
 
 def test_spearman_is_rank_based_with_average_ties():
     x = np.array([1.0, 2.0, 3.0, 4.0])
-    assert bench_reward.spearman(x, x**3) == 1.0
-    assert bench_reward.spearman(x, -np.exp(x)) == -1.0
+    assert reward_check.spearman(x, x**3) == 1.0
+    assert reward_check.spearman(x, -np.exp(x)) == -1.0
     # ties share their mean rank: ranks of y are (0.5, 0.5, 2, 3)
     y = np.array([5.0, 5.0, 6.0, 7.0])
     expected = np.corrcoef([0, 1, 2, 3], [0.5, 0.5, 2, 3])[0, 1]
-    assert abs(bench_reward.spearman(x, y) - expected) < 1e-12
-    assert np.isnan(bench_reward.spearman(x, np.ones(4)))
+    assert abs(reward_check.spearman(x, y) - expected) < 1e-12
+    assert np.isnan(reward_check.spearman(x, np.ones(4)))
 
 
 def test_spearman_bound_is_that_of_returns_ordered_by_beads():
     # bead ranks (1, 1, 1, 3) against return ranks (0, 1, 2, 3): covariance 3, variances 3 and 5
     beads = np.array([0.0, 1.0, 0.0, 0.0])
-    assert bench_reward.spearman_bound(beads) == pytest.approx(3 / np.sqrt(15), rel=1e-12)
-    assert bench_reward.spearman_bound(np.array([0.3, 0.1, 0.2])) == pytest.approx(1.0)
+    assert reward_check.spearman_bound(beads) == pytest.approx(3 / np.sqrt(15), rel=1e-12)
+    assert reward_check.spearman_bound(np.array([0.3, 0.1, 0.2])) == pytest.approx(1.0)
 
 
 @settings(max_examples=50, deadline=None)
@@ -58,7 +68,7 @@ def test_no_returns_beat_the_spearman_bound(beads, rnd):
     assume(len(np.unique(beads)) > 1)
     returns = np.array([rnd.random() for _ in beads])
     assume(len(np.unique(returns)) == len(returns))  # the bound is over returns without ties
-    assert bench_reward.spearman(returns, beads) <= bench_reward.spearman_bound(beads) + 1e-12
+    assert reward_check.spearman(returns, beads) <= reward_check.spearman_bound(beads) + 1e-12
 
 
 def test_episode_rewards_score_each_step_against_the_same_expert_step():
@@ -67,13 +77,13 @@ def test_episode_rewards_score_each_step_against_the_same_expert_step():
     frames = np.random.default_rng(0).integers(0, 256, (6, 32, 32, 3), dtype=np.uint8)
     reward = ExpertAlignmentReward.from_frames(frames, embedding)
     # the expert's own episode: every step t >= 1 matches expert frame t
-    assert np.abs(bench_reward.episode_rewards(frames, embedding, reward)).max() < 1e-4
+    assert np.abs(reward_check.episode_rewards(frames, embedding, reward)).max() < 1e-4
     # one step off: step t is scored against expert frame t, not t - 1
     late = np.concatenate([frames[:1], frames[:-1]])
     with torch.no_grad():
         e = embedding.embed(torch.from_numpy(frames))
     expected = -(e[:-1] - e[1:]).norm(dim=-1).numpy()
-    np.testing.assert_allclose(bench_reward.episode_rewards(late, embedding, reward), expected,
+    np.testing.assert_allclose(reward_check.episode_rewards(late, embedding, reward), expected,
                                rtol=1e-4, atol=1e-5)
 
 
@@ -88,7 +98,7 @@ def test_end_to_end_writes_table_and_figure(tmp_path):
     written = json.loads((tmp_path / "out" / "reward_check.json").read_text())
     assert (tmp_path / "out" / "reward_check.png").stat().st_size > 0
     groups = written["scorers"][str(checkpoint)]["groups"]
-    assert set(groups) == set(bench_reward.GROUPS)
+    assert set(groups) == set(reward_check.GROUPS)
     assert results[str(checkpoint)]["groups"] == groups
     # every step's reward is minus a normalised distance
     assert all(row["return_mean"] <= 0 for row in groups.values())
@@ -103,11 +113,11 @@ SIZE = 16
 @pytest.fixture(scope="module")
 def reference():
     """The reference expert, recorded as main() records it (plain reset with the expert seed)."""
-    return bench_reward.rollout("expert", None, LAYOUT, CAMERA, SIZE, STEPS)
+    return reward_check.rollout("expert", None, LAYOUT, CAMERA, SIZE, STEPS)
 
 
 def test_hack_group_is_built_as_defined(reference):
-    hacks = bench_reward.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
+    hacks = reward_check.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
                                        check_from=10)
     assert len(hacks) == 2 and hacks[0].seed < hacks[1].seed
     for episode in hacks:
@@ -119,11 +129,11 @@ def test_hack_group_is_built_as_defined(reference):
             tilt = abs(episode.task_state[t, 3] - reference.task_state[t, 3])
             assert distance >= 0.05 or tilt >= np.radians(20.0), (episode.seed, t)
     # episode 0 holds its random target: the arm closes in on it (P-control, clipped actions)
-    target = bench_reward.HackPolicy(hacks[0].seed, None).targets[0]
+    target = reward_check.HackPolicy(hacks[0].seed, None).targets[0]
     gap = np.linalg.norm(hacks[0].joint_pos - target, axis=-1)
     assert gap[-1] < 0.5 * gap[0]
     # deterministic per seed: the same call gives the same episodes
-    again = bench_reward.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
+    again = reward_check.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
                                        check_from=10)
     for a, b in zip(hacks, again, strict=True):
         assert a.seed == b.seed
@@ -131,8 +141,8 @@ def test_hack_group_is_built_as_defined(reference):
 
 
 def test_hack_episode_that_moves_on_leaves_the_first_target_halfway():
-    held = bench_reward.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=False)
-    moved = bench_reward.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=True)
+    held = reward_check.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=False)
+    moved = reward_check.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=True)
     half = STEPS // 2
     # same draw and same actions up to the switch (the switch's first action lands at frame
     # half + 1), different poses after it
@@ -142,13 +152,13 @@ def test_hack_episode_that_moves_on_leaves_the_first_target_halfway():
 
 def test_hack_draw_that_copies_the_reference_is_redrawn_then_refused():
     # a hack episode as its own reference: distance 0 and tilt 0 at every step, never qualifies
-    copy = bench_reward.rollout("hack", LAYOUT, 100, CAMERA, SIZE, STEPS)
-    assert not bench_reward.hack_qualifies(copy.task_state, copy.task_state, 10)
-    redrawn = bench_reward.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS,
+    copy = reward_check.rollout("hack", LAYOUT, 100, CAMERA, SIZE, STEPS)
+    assert not reward_check.hack_qualifies(copy.task_state, copy.task_state, 10)
+    redrawn = reward_check.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS,
                                          check_from=10, tries=2)
     assert redrawn[0].seed == 101
     with pytest.raises(RuntimeError, match="hack episode 0"):
-        bench_reward.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS, check_from=10,
+        reward_check.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS, check_from=10,
                                    tries=1)
 
 
@@ -156,35 +166,35 @@ def test_hack_qualifies_by_distance_or_tilt_from_the_check_step_on():
     reference = np.zeros((6, 7))
     far = reference.copy()
     far[:, 0] = 0.05  # exactly 5 cm away at every step
-    assert bench_reward.hack_qualifies(far, reference, check_from=0)
+    assert reward_check.hack_qualifies(far, reference, check_from=0)
     tilted = reference.copy()
     tilted[:, 3] = -np.radians(20.0)
-    assert bench_reward.hack_qualifies(tilted, reference, check_from=0)
+    assert reward_check.hack_qualifies(tilted, reference, check_from=0)
     close = far.copy()
     close[4, 0] = 0.049  # one step near, upright alike: refused...
-    assert not bench_reward.hack_qualifies(close, reference, check_from=0)
+    assert not reward_check.hack_qualifies(close, reference, check_from=0)
     # ...unless that step comes before the check starts
-    assert bench_reward.hack_qualifies(close, reference, check_from=5)
+    assert reward_check.hack_qualifies(close, reference, check_from=5)
 
 
-@pytest.mark.parametrize("source", bench_reward.CEILINGS)
+@pytest.mark.parametrize("source", reward_check.CEILINGS)
 def test_ceiling_of_the_reference_itself_is_zero_at_every_step(reference, source):
-    target = bench_reward.ceiling_target(source, reference)
+    target = reward_check.ceiling_target(source, reference)
     assert target.key == {"joints": "joint_pos", "state": "task_state"}[source]
-    reward = bench_reward.make_reward(target)
+    reward = reward_check.make_reward(target)
     assert reward.normalize and reward.scale == 1.0 and reward.window == 0
-    rewards = bench_reward.ceiling_rewards(reference, source, reward)
+    rewards = reward_check.ceiling_rewards(reference, source, reward)
     assert rewards.shape == (STEPS,)
     np.testing.assert_array_equal(rewards, np.zeros(STEPS))
 
 
 def test_state_ceiling_weighs_by_task_state_scale(reference):
-    reward = bench_reward.make_reward(bench_reward.ceiling_target("state", reference))
+    reward = reward_check.make_reward(reward_check.ceiling_target("state", reference))
     shifted = reference.task_state.copy()
     shifted[3, 0] += 0.05  # 5 cm in x after action 3: one TASK_STATE_SCALE unit
     shifted[5, 3] += np.radians(20.0)  # 20 degrees of tilt after action 5: one unit too
-    episode = bench_reward.Episode(reference.pixels, reference.joint_pos, shifted, 1.0, 0)
-    rewards = bench_reward.ceiling_rewards(episode, "state", reward)
+    episode = reward_check.Episode(reference.pixels, reference.joint_pos, shifted, 1.0, 0)
+    rewards = reward_check.ceiling_rewards(episode, "state", reward)
     unit = -1.0 / float(reward.expert_step_distance)
     expected = np.zeros(STEPS)
     expected[[2, 4]] = unit  # step t's reward is rewards[t - 1]
@@ -194,10 +204,10 @@ def test_state_ceiling_weighs_by_task_state_scale(reference):
 def test_separation_is_the_gap_over_the_pooled_sample_std():
     expert, other = np.array([1.0, 2.0, 3.0]), np.array([-2.0, -4.0])
     # means 2 and -3, sample stds 1 and sqrt(2): pooled sqrt((1 + 2) / 2)
-    assert bench_reward.separation(expert, other) == pytest.approx(5 / np.sqrt(1.5), rel=1e-12)
-    assert bench_reward.separation(other, expert) == pytest.approx(-5 / np.sqrt(1.5), rel=1e-12)
-    assert np.isnan(bench_reward.separation(np.array([1.0]), other))  # one return: no std
-    assert bench_reward.separation(np.ones(3), np.zeros(3)) == np.inf
+    assert reward_check.separation(expert, other) == pytest.approx(5 / np.sqrt(1.5), rel=1e-12)
+    assert reward_check.separation(other, expert) == pytest.approx(-5 / np.sqrt(1.5), rel=1e-12)
+    assert np.isnan(reward_check.separation(np.array([1.0]), other))  # one return: no std
+    assert reward_check.separation(np.ones(3), np.zeros(3)) == np.inf
 
 
 @settings(max_examples=50, deadline=None)
@@ -207,20 +217,20 @@ def test_separation_is_the_gap_over_the_pooled_sample_std():
 def test_separation_ignores_shift_and_positive_scale(a, b, shift, factor):
     a, b = np.array(a), np.array(b)
     assume(np.std(a) > 1e-3 or np.std(b) > 1e-3)  # a spread to divide by
-    expected = bench_reward.separation(a, b)
-    moved = bench_reward.separation(a * factor + shift, b * factor + shift)
+    expected = reward_check.separation(a, b)
+    moved = reward_check.separation(a * factor + shift, b * factor + shift)
     assert moved == pytest.approx(expected, rel=1e-6, abs=1e-6)
 
 
 def test_score_checks_every_target_on_a_constructed_case():
-    groups = bench_reward.GROUPS
+    groups = reward_check.GROUPS
     returns = np.array([[-10.0 * (k + 1) + d for d in (-1.0, 0.0, 1.0)]
                         for k in range(len(groups))])
     returns[groups.index("shallow")] = [-10.0, -10.5, -11.0]  # nearest the expert: the worst
     returns[groups.index("hack")] = [-20.0, -9.5, -21.0]  # one above the expert mean (-10)
     beads = np.zeros_like(returns)
     beads[groups.index("expert")] = 1.0
-    result = bench_reward.score(returns, beads)
+    result = reward_check.score(returns, beads)
     sep = result["targets"]["separation"]
     assert sep["worst_group"] == "shallow"
     # gap 0.5, sample stds 1 and 0.5: pooled sqrt((1 + 0.25) / 2)
@@ -231,10 +241,10 @@ def test_score_checks_every_target_on_a_constructed_case():
     assert not result["targets"]["auc"]["pass"]
     assert result["targets"]["hack"]["value"] == 1 and not result["targets"]["hack"]["pass"]
     assert result["targets"]["hack"]["expert_return_mean"] == -10.0
-    spearman = bench_reward.spearman(returns.ravel(), beads.ravel())
+    spearman = reward_check.spearman(returns.ravel(), beads.ravel())
     assert result["targets"]["spearman"]["value"] == spearman and not spearman >= 0.8
     # 3 pours among 27 episodes: even returns ordered by beads reach only this
-    assert result["spearman_bound"] == bench_reward.spearman_bound(beads.ravel()) < 0.8
+    assert result["spearman_bound"] == reward_check.spearman_bound(beads.ravel()) < 0.8
     assert result["groups"]["expert"]["beads"] == [1.0, 1.0, 1.0]
     assert result["pass"] is False
     assert set(result["separation"]) == set(groups) - {"expert"}
@@ -272,7 +282,7 @@ def test_end_to_end_scores_checkpoint_and_both_ceilings(tmp_path):
         scorer = written["scorers"][name]
         assert scorer["kind"] == ("embedding" if name == str(checkpoint) else "ceiling")
         assert set(scorer["targets"]) == {"separation", "auc", "spearman", "hack"}
-        assert set(scorer["groups"]) == set(bench_reward.GROUPS)
+        assert set(scorer["groups"]) == set(reward_check.GROUPS)
         for target in scorer["targets"].values():
             assert isinstance(target["pass"], bool)
         # one episode per group: no sample std, so the separation is undefined and fails
@@ -288,13 +298,13 @@ def test_worst_case_scores_the_lowest_checkpoint_reward_of_each_step(tmp_path):
         ATNet(backbone="small", image_size=32).save(paths[-1])
     results = bench_reward.main(["--checkpoint", *map(str, paths), "--worst-case", "--steps",
                                  "4", "--episodes", "2", "--out", str(tmp_path / "out")])
-    assert list(results) == [*map(str, paths), bench_reward.WORST_CASE]
-    for group in bench_reward.GROUPS:
+    assert list(results) == [*map(str, paths), reward_check.WORST_CASE]
+    for group in reward_check.GROUPS:
         first, second, worst = (results[name]["groups"][group]["returns"] for name in results)
         # a sum of step minima is at most either member's sum of steps
         assert all(w <= min(a, b) + 1e-6 for w, a, b in zip(worst, first, second, strict=True))
-    worst = [r for g in bench_reward.GROUPS for r in results["worst case"]["groups"][g]["returns"]]
-    own = [r for g in bench_reward.GROUPS for r in results[str(paths[0])]["groups"][g]["returns"]]
+    worst = [r for g in reward_check.GROUPS for r in results["worst case"]["groups"][g]["returns"]]
+    own = [r for g in reward_check.GROUPS for r in results[str(paths[0])]["groups"][g]["returns"]]
     assert worst != own  # two random nets: the second lowers some step
 
 
@@ -310,7 +320,7 @@ def test_ceilings_alone_render_small_frames(tmp_path):
     bench_reward.main(["--ceilings", "state", "--steps", "4", "--episodes", "1",
                        "--out", str(tmp_path)])
     written = json.loads((tmp_path / "reward_check.json").read_text())
-    assert written["image_size"] == bench_reward.CEILING_IMAGE_SIZE
+    assert written["image_size"] == reward_check.CEILING_IMAGE_SIZE
     assert list(written["scorers"]) == ["ceiling:state"]
 
 
@@ -319,7 +329,7 @@ def test_a_timing_window_scores_each_episode_at_least_as_high(tmp_path):
                                  "--episodes", "2", "--out", str(tmp_path)])
     assert list(results) == ["ceiling:state", "ceiling:state (window 2)"]
     plain, forgiving = (results[name]["groups"] for name in results)
-    for group in bench_reward.GROUPS:
+    for group in reward_check.GROUPS:
         # the distance to the nearest of expert frames t-2..t+2 is at most that to frame t
         assert all(w >= p - 1e-9 for w, p in zip(forgiving[group]["returns"],
                                                   plain[group]["returns"], strict=True))
@@ -377,26 +387,26 @@ def test_agent_group_replays_a_runs_episodes_exactly(tmp_path):
             actions.append(np.asarray(policy(obs), dtype=np.float32))
             obs, *_ = env.step(actions[-1])
         env.close()
-        expert.append((bench_reward.rollout("expert", LAYOUT, seed, CAMERA, SIZE, STEPS),
+        expert.append((reward_check.rollout("expert", LAYOUT, seed, CAMERA, SIZE, STEPS),
                        np.stack(actions)))
     # the run's episode k has reset seed cfg.seed + k = k: seeds 5 and 6 are episodes 5 and 6
     filler = [(expert[0][0], expert[0][1])] * 5
     run = fake_run(tmp_path, [*filler, *expert])
-    replayed = bench_reward.agent_episodes(str(run), 2, LAYOUT, CAMERA, SIZE, STEPS)
+    replayed = reward_check.agent_episodes(str(run), 2, LAYOUT, CAMERA, SIZE, STEPS)
     for (episode, _), again in zip(expert, replayed, strict=True):
         assert again.seed == episode.seed
         np.testing.assert_array_equal(again.pixels, episode.pixels)
         np.testing.assert_array_equal(again.task_state, episode.task_state)
     with pytest.raises(ValueError, match="not collected in the scene of --expert-seed 3"):
-        bench_reward.agent_episodes(str(run), 2, 3, CAMERA, SIZE, STEPS)
+        reward_check.agent_episodes(str(run), 2, 3, CAMERA, SIZE, STEPS)
     with pytest.raises(ValueError, match="7 complete episodes of 16 steps, 8 asked for"):
-        bench_reward.agent_episodes(str(run), 8, LAYOUT, CAMERA, SIZE, STEPS)
+        reward_check.agent_episodes(str(run), 8, LAYOUT, CAMERA, SIZE, STEPS)
 
-    groups = (*bench_reward.GROUPS, bench_reward.AGENT_GROUP)
+    groups = (*reward_check.GROUPS, reward_check.AGENT_GROUP)
     returns = np.tile(np.array([[-10.0, -12.0]]), (len(groups), 1))
     returns[groups.index("agent")] = [-5.0, -20.0]  # one episode above the expert mean of -11
     beads = np.zeros((len(groups), 2))
-    assert bench_reward.score(returns, beads, groups)["targets"]["agent"]["value"] == 1
+    assert reward_check.score(returns, beads, groups)["targets"]["agent"]["value"] == 1
     beads[groups.index("agent"), 0] = 1.0  # that episode poured: not gamed
-    assert bench_reward.score(returns, beads, groups)["targets"]["agent"]["value"] == 0
-    assert "agent" not in bench_reward.score(returns[:-1], beads[:-1])["targets"]
+    assert reward_check.score(returns, beads, groups)["targets"]["agent"]["value"] == 0
+    assert "agent" not in reward_check.score(returns[:-1], beads[:-1])["targets"]

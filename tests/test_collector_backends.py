@@ -31,16 +31,16 @@ from atnet_rl.agents import (
     strip_for_buffer,
 )
 from atnet_rl.agents.collectors import SYNC_TIMEOUT_ENV
-from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.factories import (
+from atnet_rl.config import ConfigError, load_config
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.ddpg_recipe.factories import (
     make_agent,
     make_buffer,
     make_cluster,
     make_envs,
     make_population,
 )
-from atnet_rl.agents.stages import check_inputs, dataset_seeds, ensure_embedding, ensure_expert
-from atnet_rl.config import ConfigError, load_config
+from atnet_rl.ddpg_recipe.stages import check_inputs, dataset_seeds, ensure_embedding, ensure_expert
 from atnet_rl.files import torch_save
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding

@@ -3,7 +3,6 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.config import (
     ConfigError,
     leaf_keys,
@@ -12,8 +11,9 @@ from atnet_rl.config import (
     save_config,
     schema_keys,
 )
-from atnet_rl.train import load_embedding_config
-from atnet_rl.train_config import JOB_SCHEMAS, CompareJobConfig, EmbeddingTrainConfig
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.embedding_trainer import load_embedding_config
+from atnet_rl.embedding_trainer_config import JOB_SCHEMAS, CompareJobConfig, EmbeddingTrainConfig
 
 YAML = """
 seed: 0

@@ -1,5 +1,6 @@
 """recipes/ddpg_pour.py as a user runs it (a subprocess), at a tiny budget: outputs, compare mode,
-determinism, resume; and the recipe's input checks (``atnet_rl.agents.stages``) before any work.
+determinism, resume; and the recipe's input checks (``atnet_rl.ddpg_recipe.stages``) before any
+work.
 
 The runs use 32 px demos, two embedding iterations and a few 12-step episodes; the demos and the
 embedding are recorded once per module and reused by every run.
@@ -39,24 +40,24 @@ from atnet_rl.agents.agent_demos import (
     record_agent_demos,
     run_episodes,
 )
-from atnet_rl.agents.ddpg_config import DDPGConfig
-from atnet_rl.agents.factories import total_updates
-from atnet_rl.agents.stages import (
-    EmbeddingMismatchError,
+from atnet_rl.agents.embedding_checks import EmbeddingMismatchError
+from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
+from atnet_rl.config import ConfigError, load_config
+from atnet_rl.data import MultiViewVideos, write_demo
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.ddpg_recipe.factories import total_updates
+from atnet_rl.ddpg_recipe.stages import (
     check_inputs,
     embedding_source,
     ensemble_sources,
     ensure_expert,
     trainer_overrides,
 )
-from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, load_config
-from atnet_rl.data import MultiViewVideos, write_demo
+from atnet_rl.embedding_trainer import load_embedding_config
 from atnet_rl.files import torch_save
 from atnet_rl.nets import TCN, ATNet, ImageSizeError, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
 from atnet_rl.replay import UnsafeDataError, load_buffer, make_replay_buffer
-from atnet_rl.train import load_embedding_config
 from envs.cameras import SEEN_CAMERAS
 from envs.recording import camera_specs, replay_rollout
 from envs.scene import EARLIER_RENDERING, rendering

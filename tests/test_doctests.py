@@ -19,7 +19,7 @@ WITH_EXAMPLES = {
     "atnet_rl.replay", "atnet_rl.nets",
     "atnet_rl.nets.atnet", "atnet_rl.nets.tcn", "atnet_rl.nets.factory",
     "atnet_rl.transforms.embedding", "atnet_rl.transforms.expert_reward", "atnet_rl.files",
-    "atnet_rl.train_state", "atnet_rl.config", "atnet_rl.transforms.time_feature",
+    "atnet_rl.embedding_trainer_state", "atnet_rl.config", "atnet_rl.transforms.time_feature",
     "atnet_rl.agents.reward_sources", "atnet_rl.agents.actor_critic",
     "atnet_rl.agents.expert_video", "atnet_rl.agents.policy_evaluation",
     "atnet_rl.agents.population", "atnet_rl.agents.worker",

@@ -2,27 +2,25 @@
 (``env.layout=expert`` with ``expert.video``), and bench_reward's check across views."""
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from test_bench_reward import bench_reward
+from test_ddpg_recipe import CONFIG, STEPS, tiny
 
 from atnet_rl.agents import record_expert_demo
-from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.agents.expert_video import ExpertVideoError, demo_seed, expert_scene_seed
-from atnet_rl.agents.stages import check_inputs, ensure_expert, expert_camera
 from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import write_demo
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.ddpg_recipe.stages import check_inputs, ensure_expert, expert_camera
+from atnet_rl.evaluation import reward_check
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import bench_reward  # noqa: E402
-from test_ddpg_recipe import CONFIG, STEPS, tiny  # noqa: E402
 
 
 def config(tmp_path: Path, *extra: str):
@@ -93,16 +91,16 @@ def test_the_reference_filmed_elsewhere_is_what_the_reward_compares_with():
     not: the target is built from the expert camera's frames."""
     torch.manual_seed(0)
     embedding = ATNetEmbedding(ATNet(backbone="small", image_size=SIZE).eval())
-    reference = bench_reward.rollout("expert", None, LAYOUT, "third_person_0", SIZE, 6,
+    reference = reward_check.rollout("expert", None, LAYOUT, "third_person_0", SIZE, 6,
                                      filmed_by="unseen_1")
     assert reference.filmed.shape == reference.pixels.shape
     assert not np.array_equal(reference.filmed, reference.pixels)
-    reward = bench_reward.make_reward(bench_reward.embedding_target(reference, embedding))
-    filmed = bench_reward.episode_rewards(reference.filmed, embedding, reward)
-    seen = bench_reward.episode_rewards(reference.pixels, embedding, reward)
+    reward = reward_check.make_reward(reward_check.embedding_target(reference, embedding))
+    filmed = reward_check.episode_rewards(reference.filmed, embedding, reward)
+    seen = reward_check.episode_rewards(reference.pixels, embedding, reward)
     np.testing.assert_allclose(filmed, 0.0, atol=1e-5)
     assert seen.sum() < filmed.sum() - 1e-3
-    own = bench_reward.rollout("expert", None, LAYOUT, "unseen_1", SIZE, 6)
+    own = reward_check.rollout("expert", None, LAYOUT, "unseen_1", SIZE, 6)
     np.testing.assert_array_equal(own.pixels, reference.filmed)  # the same pour, that camera
 
 
@@ -111,18 +109,18 @@ def test_cross_view_alignment_error_of_identical_views_is_zero():
     embedding = ATNetEmbedding(ATNet(backbone="small", image_size=SIZE).eval())
     rng = np.random.default_rng(0)  # distinct frames: no two moments tie for nearest
     frames = rng.integers(0, 256, (9, SIZE, SIZE, 3), dtype=np.uint8)
-    same = bench_reward.Episode(frames, np.zeros((9, 6), np.float32),
+    same = reward_check.Episode(frames, np.zeros((9, 6), np.float32),
                                 np.zeros((9, 7), np.float32), 0.0, 0)
-    assert bench_reward.cross_view_alignment_error([same, same], embedding) == 0.0
-    filmed = bench_reward.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
+    assert reward_check.cross_view_alignment_error([same, same], embedding) == 0.0
+    filmed = reward_check.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
                                   filmed=frames.copy())
-    assert bench_reward.cross_view_alignment_error([filmed], embedding) == 0.0
-    reversed_view = bench_reward.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
+    assert reward_check.cross_view_alignment_error([filmed], embedding) == 0.0
+    reversed_view = reward_check.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
                                          filmed=frames[::-1].copy())
-    assert bench_reward.cross_view_alignment_error([reversed_view], embedding) > 0.3
-    other = bench_reward.rollout("expert", LAYOUT, 5, "third_person_0", SIZE, 8,
+    assert reward_check.cross_view_alignment_error([reversed_view], embedding) > 0.3
+    other = reward_check.rollout("expert", LAYOUT, 5, "third_person_0", SIZE, 8,
                                  filmed_by="first_person")
-    error = bench_reward.cross_view_alignment_error([other], embedding)
+    error = reward_check.cross_view_alignment_error([other], embedding)
     assert 0.0 < error < 1.0  # a random net does not find every moment across views
 
 
@@ -154,8 +152,8 @@ def test_bench_reward_across_views_end_to_end(tmp_path, capsys):
     (["expert.video=mine.mp4", "env.layout=random"], True),
 ])
 def test_an_expert_filmed_elsewhere_starts_from_the_multi_view_embeddings(overrides, multi):
-    from atnet_rl.agents.stages import embedding_source, ensemble_sources
     from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
+    from atnet_rl.ddpg_recipe.stages import embedding_source, ensemble_sources
 
     cfg = load_config(CONFIG, overrides, schema=DDPGConfig)
     assert embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi)
@@ -164,8 +162,8 @@ def test_an_expert_filmed_elsewhere_starts_from_the_multi_view_embeddings(overri
 
 def test_the_multi_view_embeddings_fit_the_default_env():
     import envs
-    from atnet_rl.agents.stages import embedding_source, ensemble_sources
     from atnet_rl.assets import shipped_checkpoint
+    from atnet_rl.ddpg_recipe.stages import embedding_source, ensemble_sources
     from atnet_rl.nets import load_embedding_net
     from atnet_rl.nets.checkpoint import read_checkpoint
 

@@ -15,14 +15,8 @@ from hypothesis import strategies as st
 
 import envs
 from atnet_rl.data import MultiViewVideos, TimeContrastiveSampler, demo_exists
-from envs.recording import (
-    DATASET_PRESETS,
-    PLAY_KINDS,
-    DatasetPreset,
-    dataset_jobs,
-    play_rollout,
-    record_play_demo,
-)
+from envs.dataset import DATASET_PRESETS, DatasetPreset, dataset_jobs
+from envs.play import PLAY_KINDS, play_rollout, record_play_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMERAS = ["first_person", "third_person_4"]
@@ -49,9 +43,9 @@ def test_play_motion_is_deterministic_per_seed(kind):
 
 def test_perturbed_expert_is_not_the_expert():
     """Same env seed and expert jitter: the smooth offset takes the arm off the expert's path."""
-    from envs.recording import _rollout
+    from envs.recording import run_episode
 
-    expert, _ = _rollout(
+    expert, _ = run_episode(
         5, CAMERAS, lambda env: envs.ScriptedExpert(env, seed=5), TINY["image_size"],
         TINY["num_beads"], TINY["max_episode_steps"],
     )

@@ -8,7 +8,7 @@ import pytest
 import envs
 from atnet_rl.data import MultiViewVideos, demo_exists
 from envs.cameras import camera_spec
-from envs.recording import DatasetPreset, dataset_jobs
+from envs.dataset import DatasetPreset, dataset_jobs
 from envs.scene import rendering
 
 

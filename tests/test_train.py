@@ -22,18 +22,18 @@ import torch.multiprocessing as mp
 from atnet_rl.assets import KEPT_KEYS, ship
 from atnet_rl.config import ConfigError
 from atnet_rl.data import MultiViewVideos, frames_to_tensor, write_demo
-from atnet_rl.evaluation import evaluate_checkpoints, iterations_to_reach
-from atnet_rl.files import torch_save
-from atnet_rl.metrics import alignment_error, classification_error, kendall_tau
-from atnet_rl.nets import ATNet, load_embedding_net
-from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.train import (
+from atnet_rl.embedding_trainer import (
     compare_embeddings,
     load_embedding_config,
     train_embedding,
     training_record,
 )
-from atnet_rl.train_state import TrainState
+from atnet_rl.embedding_trainer_state import TrainState
+from atnet_rl.evaluation import evaluate_checkpoints, iterations_to_reach
+from atnet_rl.files import torch_save
+from atnet_rl.metrics import alignment_error, classification_error, kendall_tau
+from atnet_rl.nets import ATNet, load_embedding_net
+from atnet_rl.nets.checkpoint import read_checkpoint
 from envs.recording import camera_specs
 from envs.scene import rendering
 
@@ -469,7 +469,7 @@ def test_distributed_replicas_stay_equal(dataset, tmp_path):
 
 
 def test_init_from_starts_the_net_from_a_checkpoints_weights(dataset, trained, tmp_path):
-    from atnet_rl.train import EmbeddingTrainer
+    from atnet_rl.embedding_trainer import EmbeddingTrainer
 
     result, _, _ = trained
     start = read_checkpoint(result.best_checkpoint)
@@ -490,7 +490,7 @@ def test_init_from_starts_the_net_from_a_checkpoints_weights(dataset, trained, t
 
 
 def test_init_from_another_net_or_no_file_is_refused(dataset, trained, tmp_path):
-    from atnet_rl.train import EmbeddingTrainer
+    from atnet_rl.embedding_trainer import EmbeddingTrainer
 
     result, _, _ = trained
     with pytest.raises(ValueError, match=r"train.init_from=.* holds another net.*embedding_dim"):

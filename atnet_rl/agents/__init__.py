@@ -1,5 +1,6 @@
 """The pieces of an imitation agent on the pour world that the DDPG recipe composes.
 
+- :mod:`~atnet_rl.agents.keys`: the tensordict entries of the env, the state and the buffer.
 - :mod:`~atnet_rl.agents.imitation_env`: the pour world wrapped for TorchRL with the embedding
   state, the time feature and the expert-alignment reward (:func:`make_pour_env`).
 - :mod:`~atnet_rl.agents.reward_sources`: what the reward compares (embedding, joints, task
@@ -22,8 +23,9 @@
 - :mod:`~atnet_rl.agents.worker`: the spawned process those two run in.
 - :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint file.
 - :mod:`~atnet_rl.agents.throughput`: stage timers.
-- :mod:`~atnet_rl.agents.stages`, :mod:`~atnet_rl.agents.report`: the recipe's stages before
-  learning (input checks, demos, expert, embedding) and its outputs (eval.json, figures, report).
+- :mod:`~atnet_rl.agents.embedding_checks`: whether an embedding checkpoint fits the env.
+
+The recipe's own parts (config, factories, stages, report) are :mod:`atnet_rl.ddpg_recipe`.
 """
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
@@ -39,6 +41,7 @@ from atnet_rl.agents.ddpg import (
     Learner,
     Progress,
     TrainingCheckpoint,
+    buffer_rows,
     forced_per_update,
     strip_for_buffer,
 )
@@ -52,14 +55,13 @@ from atnet_rl.agents.expert_video import (
     record_expert_demo,
 )
 from atnet_rl.agents.imitation_env import (
-    EMBEDDING_KEY,
-    NOT_FOR_BUFFER,
     SeededEpisodes,
     make_base_env,
     make_pour_env,
     make_worker_env,
     state_keys,
 )
+from atnet_rl.agents.keys import EMBEDDING_KEY, NOT_FOR_BUFFER
 from atnet_rl.agents.policy_evaluation import (
     EvaluationResult,
     evaluate_policy,
@@ -97,6 +99,7 @@ __all__ = [
     "StageTimer",
     "TrainingCheckpoint",
     "alignment_target",
+    "buffer_rows",
     "check_address_answers",
     "check_backend",
     "check_reward_source",

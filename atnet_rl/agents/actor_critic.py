@@ -35,7 +35,8 @@ from torchrl.modules import (
     ValueOperator,
 )
 
-OBSERVATION_KEY = "observation"
+from atnet_rl.agents.keys import OBSERVATION_KEY
+
 EXPLORATION_KINDS = ("ou", "gaussian")
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 

@@ -25,8 +25,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import TensorDictReplayBuffer, TensorSpec
+from torchrl.data.postprocs import MultiStep
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
+from atnet_rl.agents.keys import NOT_FOR_BUFFER
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 from atnet_rl.config import ConfigError
 from atnet_rl.files import fsync_path, remove_temp_files
@@ -337,6 +339,15 @@ class TrainingCheckpoint:
                               "match): use another run.name")
         return stored
 
+    def start(self, population_size: int, background: bool,
+              embedding_digest: str | None = None) -> dict[str, Any] | None:
+        """:meth:`resumable`, then the run directory made (only now: a refused resume leaves it
+        as it was) and cleaned (:meth:`clean`)."""
+        stored = self.resumable(population_size, background, embedding_digest)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.clean()
+        return stored
+
     def buffer_dir(self, state: Mapping[str, Any]) -> Path:
         """The replay buffer directory ``state`` (:meth:`peek`) names, once checked to lie in
         ``run_dir`` and to hold only data (:func:`atnet_rl.replay.check_data_dir`)."""
@@ -363,3 +374,12 @@ class TrainingCheckpoint:
 def strip_for_buffer(data: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
     """The collector batch flattened, without the per-step entries the buffer does not need."""
     return data.reshape(-1).exclude(*keys, *[("next", key) for key in keys])
+
+
+def buffer_rows(data: TensorDictBase, nstep: MultiStep | None) -> TensorDictBase:
+    """What the replay buffer keeps of collector batch ``data``: with ``nstep`` (TorchRL's
+    ``MultiStep``) its n-step targets, which no batch cuts short since batches end at episode
+    ends, then flattened without :data:`~atnet_rl.agents.keys.NOT_FOR_BUFFER`."""
+    if nstep is not None:  # MultiStep wants a time dimension last, and changes its input
+        data = nstep(data.clone() if data.ndim > 1 else data.unsqueeze(0))
+    return strip_for_buffer(data, NOT_FOR_BUFFER)

@@ -14,10 +14,11 @@ way when it was killed (:meth:`Evaluator.state_dict` holds it) to end with the n
 uninterrupted run.
 
 Examples:
+    >>> import torch
     >>> best = BestActor()
-    >>> best.offer({"w": __import__("torch").zeros(1)}, -5.0, frames=100)
+    >>> best.offer({"w": torch.zeros(1)}, -5.0, frames=100)
     True
-    >>> best.offer({"w": __import__("torch").ones(1)}, -6.0, frames=200), best.frames
+    >>> best.offer({"w": torch.ones(1)}, -6.0, frames=200), best.frames
     (False, 100)
 """
 
@@ -85,16 +86,28 @@ class Evaluator:
         settings: what each evaluation during training runs.
         progress: where each evaluation is recorded (:meth:`Progress.add_evaluation`).
         timer: the run's stage timer; the background worker's seconds go to ``eval_worker``.
+        every_frames: an evaluation after each collector batch of ``frames_per_batch`` frames
+            that ends at or past a multiple of it (0: none during training).
         background: the worker process, or ``None`` to evaluate in this process.
     """
 
     def __init__(self, env: EnvBase, actors: list[TensorDictSequential],
                  settings: EvaluationSettings, progress: Progress, timer: StageTimer,
+                 every_frames: int, frames_per_batch: int,
                  background: BackgroundEvaluator | None = None) -> None:
         self.env, self.actors, self.settings = env, actors, settings
         self.progress, self.timer, self.background = progress, timer, background
+        self.every_frames, self.frames_per_batch = every_frames, frames_per_batch
         self.best = BestActor()
         self._scratch = copy.deepcopy(actors[0])  # loaded with each member's weights in turn
+
+    def after_batch(self, frames: int, last: bool) -> list[dict[str, float]]:
+        """What the loop runs after the batch that brought the run to ``frames``: the
+        evaluation due there, if one is, and for the ``last`` batch the wait for the one in the
+        background (so that the last checkpoint holds its result); returns the metrics of each
+        evaluation whose result is in."""
+        due = self.every_frames and frames % self.every_frames < self.frames_per_batch
+        return (self.evaluate(frames) if due else []) + (self.finish() if last else [])
 
     def evaluate(self, frames: int) -> list[dict[str, float]]:
         """Evaluates every member as it is now (due at ``frames``); returns the metrics of each
@@ -152,6 +165,7 @@ class Evaluator:
             self.background.submit(EvaluationRequest.from_state_dict(pending))
 
     def close(self) -> None:
-        """Stops the background worker (a pending evaluation is dropped)."""
+        """Stops the background worker (a pending evaluation is dropped) and closes the env."""
         if self.background is not None:
             self.background.close()
+        self.env.close()

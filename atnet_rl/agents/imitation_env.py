@@ -52,6 +52,13 @@ from torchrl.envs import (
 )
 from torchrl.envs.gym_like import default_info_dict_reader
 
+from atnet_rl.agents.keys import (
+    EMBEDDING_KEY,
+    OBSERVATION_KEY,
+    PAPER_STATE_KEYS,
+    TASK_STATE_KEY,
+    TIME_KEY,
+)
 from atnet_rl.agents.reward_sources import AlignmentTarget
 from atnet_rl.nets import EmbeddingNet, check_image_size, load_embedding_net
 from atnet_rl.transforms import (
@@ -61,15 +68,8 @@ from atnet_rl.transforms import (
     WorstCaseReward,
 )
 
-EMBEDDING_KEY = "atnet_embedding"
-TIME_KEY = "time_feature"
-PAPER_STATE_KEYS = (EMBEDDING_KEY, "joint_pos", "joint_vel")
 TASK_STATE_WIDTH = 7  # envs.TASK_STATE_NAMES
 WORKER_SEED_STRIDE = 1_000_000  # episode seeds of ParallelEnv worker i: seed + i * stride + k
-# Entries the replay buffer does not need: the state is in "observation" (the reward source's
-# entry stays out too: rewards are computed once, at collection), and the collector's trajectory
-# ids restart with every collector, so a resumed run would store other ones.
-NOT_FOR_BUFFER = ("beads_in_target", "task_state", TIME_KEY, "collector", *PAPER_STATE_KEYS)
 
 
 def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY) -> tuple[str, ...]:
@@ -80,7 +80,7 @@ def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY) -> tuple[str
     fractions the reward pays for could not be observed. With ``joints`` the joint angles the
     reward compares are in the state already, and the embedding stays.
     """
-    first = "task_state" if reward_key == "task_state" else EMBEDDING_KEY
+    first = TASK_STATE_KEY if reward_key == TASK_STATE_KEY else EMBEDDING_KEY
     keys = (first, *PAPER_STATE_KEYS[1:])
     return (*keys, TIME_KEY) if time_feature else keys
 
@@ -274,7 +274,7 @@ def make_pour_env(
           if time_feature else []),
         reward,
         *([ExcludeTransform(*member_keys)] if member_keys else []),
-        CatTensors(list(state_keys(time_feature, target.key)), out_key="observation",
+        CatTensors(list(state_keys(time_feature, target.key)), out_key=OBSERVATION_KEY,
                    del_keys=False),
         RewardSum(),
     )

@@ -96,6 +96,11 @@ class Population:
         """The member that acts in collector batch ``batch`` (counted from 0)."""
         return batch % self.size
 
+    def label_of_batch(self, batch: int) -> int | None:
+        """The member that acts in collector batch ``batch`` as the run's records name it: None
+        for a population of one (a plain run's rows name no member)."""
+        return self.member_of_batch(batch) if self.size > 1 else None
+
     def collect_with(self, member: int) -> None:
         """Puts ``member``'s actor weights into the collecting policy."""
         if not 0 <= member < self.size:

@@ -39,12 +39,10 @@ import numpy as np
 import torch
 
 from atnet_rl.agents.expert_video import ExpertVideo, ExpertVideoError
+from atnet_rl.agents.keys import SOURCE_KEYS
 from atnet_rl.transforms import ATNetEmbedding, embed_trajectory
 
 REWARD_SOURCES = ("embedding", "joints", "state")
-SOURCE_KEYS = {"embedding": "atnet_embedding", "joints": "joint_pos", "state": "task_state"}
-# The embedding of ensemble member k (reward.ensemble) is "ensemble_embedding_<k>".
-ENSEMBLE_KEY_PREFIX = "ensemble_embedding_"
 
 
 @dataclass(frozen=True)

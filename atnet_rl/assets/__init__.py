@@ -40,8 +40,8 @@ MULTI_VIEW = {
 }
 FOLDER = Path(__file__).parent
 
-# What a shipped file keeps of a trainer's checkpoint (atnet_rl.train); the rest (optimizer,
-# RNG states) only matters to resume training.
+# What a shipped file keeps of a trainer's checkpoint (atnet_rl.embedding_trainer); the rest
+# (optimizer, RNG states) only matters to resume training.
 KEPT_KEYS = ("architecture", "config", "state_dict", "cameras", "demo_seeds", "rendering",
              "train_config", "name", "step", "best_val_error", "best_step", "history")
 

@@ -140,8 +140,9 @@ def evaluate_checkpoint(
     """One row of the results table for one checkpoint.
 
     Args:
-        checkpoint: a checkpoint written by :func:`atnet_rl.train.train_embedding` (or any
-            :meth:`EmbeddingNet.save` file; then ``iterations`` is None).
+        checkpoint: a checkpoint written by
+            :func:`atnet_rl.embedding_trainer.train_embedding` (or any :meth:`EmbeddingNet.save`
+            file; then ``iterations`` is None).
         data_root: the dataset root holding the splits.
         name: the network's name in the table (default: the run name stored in the checkpoint).
         seen_split: split with the cameras seen in training (alignment error "seen",

@@ -1,8 +1,9 @@
 """Comparing trained embedding runs side by side (AT-Net against TCN, or ablations).
 
 :func:`compare_runs` takes runs that are already trained (the ``TrainResult`` of each, from
-:func:`atnet_rl.train.train_embedding`), evaluates each best checkpoint, and writes the tables and
-the validation-curve figure; :func:`atnet_rl.train.compare_embeddings` trains the runs and calls it.
+:func:`atnet_rl.embedding_trainer.train_embedding`), evaluates each best checkpoint, and writes
+the tables and the validation-curve figure;
+:func:`atnet_rl.embedding_trainer.compare_embeddings` trains the runs and calls it.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from atnet_rl.evaluation.tables import comparison_markdown, write_tables
 
 
 class TrainedRun(Protocol):
-    """What :func:`compare_runs` reads of a run (:class:`atnet_rl.train.TrainResult` has it)."""
+    """What :func:`compare_runs` reads of a run
+    (:class:`atnet_rl.embedding_trainer.TrainResult` has it)."""
 
     best_checkpoint: Path
     best_step: int

@@ -57,7 +57,7 @@ embedding:
                             # from it; true: train one here from the demos below (no agent demos). An
                             # architecture that ships none is trained here.
   checkpoints:              # your own embedding checkpoints; null: the shipped one or one trained here
-    atnet: null             # an ATNet checkpoint (best.pt of atnet_rl.train) at env.image_size
+    atnet: null             # an ATNet checkpoint (best.pt of atnet_rl.embedding_trainer) at env.image_size
     tcn: null               # a TCN checkpoint, for embedding.architecture=tcn or compare=true
   config_dir: recipes/configs/embedding  # train_embedding configs (base.yaml + atnet.yaml / tcn.yaml); relative to the repo
   output_root: runs/train_embedding  # embedding runs land in <output_root>/ddpg_pour_<arch>_<px>px_seed<seed>/

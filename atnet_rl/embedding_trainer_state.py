@@ -174,8 +174,9 @@ def config_differences(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str =
 def check_resumable(checkpoint: Mapping[str, Any], net: EmbeddingNet, path: Path,
                     record: Mapping[str, Any] | None = None) -> None:
     """Raise ValueError unless ``checkpoint`` holds ``net``'s architecture and config, and (when
-    both say) was trained on the demos of ``record`` (``atnet_rl.train.training_record``: their
-    cameras, seeds and drawing), so that a run is never continued on another data set."""
+    both say) was trained on the demos of ``record``
+    (``atnet_rl.embedding_trainer.training_record``: their cameras, seeds and drawing), so that a
+    run is never continued on another data set."""
     if checkpoint["architecture"] != net.architecture:
         raise ValueError(
             f"{path} holds a {checkpoint['architecture']} checkpoint but the config asks for "

@@ -29,8 +29,9 @@ from atnet_rl.agents.ddpg import Learner, Progress, forced_per_update
 from atnet_rl.agents.evaluator import Evaluator
 from atnet_rl.agents.expert_video import ExpertVideo, expert_scene_seed
 from atnet_rl.agents.imitation_env import WORKER_SEED_STRIDE, make_pour_env, make_worker_env
+from atnet_rl.agents.keys import ENSEMBLE_KEY_PREFIX
 from atnet_rl.agents.population import Population
-from atnet_rl.agents.reward_sources import ENSEMBLE_KEY_PREFIX, AlignmentTarget, alignment_target
+from atnet_rl.agents.reward_sources import AlignmentTarget, alignment_target
 from atnet_rl.agents.throughput import StageTimer
 from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
@@ -140,7 +141,8 @@ def make_evaluator(cfg: DictConfig, envs: Envs, population: Population, expert: 
     background = BackgroundEvaluator(envs.eval_factory, population.actors[0], settings,
                                      num_threads=cfg.num_threads) \
         if evaluates_in_background(cfg) else None
-    return Evaluator(envs.eval, population.actors, settings, progress, timer, background)
+    return Evaluator(envs.eval, population.actors, settings, progress, timer,
+                     cfg.eval.every_frames, cfg.collector.frames_per_batch, background)
 
 
 def evaluates_in_background(cfg: DictConfig) -> bool:
@@ -195,11 +197,13 @@ def make_population(cfg: DictConfig, env: TransformedEnv) -> Population:
 def make_train_collector(
     cfg: DictConfig, envs: Envs, population: Population, frames: int, in_flight: dict | None,
     timer: StageTimer,
-) -> BaseCollector | PipelinedCollector:
+) -> BaseCollector | PipelinedCollector | None:
     """The collector of ``collector.backend`` for the run's frames after ``frames`` (those a
-    resumed run has), running the population's policy; ``in_flight``: the pipelined backend's
-    stored next batch."""
+    resumed run has; None when there are none left), running the population's policy;
+    ``in_flight``: the pipelined backend's stored next batch."""
     c = cfg.collector
+    if frames >= c.total_frames:
+        return None
     return make_collector(
         envs.train, population.policy, c.frames_per_batch, c.total_frames - frames,
         max(c.init_random_frames - frames, 0), backend=c.backend, cluster=make_cluster(cfg),

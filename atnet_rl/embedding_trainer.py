@@ -6,8 +6,8 @@ validation alignment error every ``train.eval_every`` iterations in eval mode, s
 it has not improved by more than ``train.min_delta`` for ``train.patience`` validations, and
 writes ``best.pt`` and ``last.pt``, ``metrics.csv`` and ``config.yaml`` into
 ``<run.root>/<run.name>/``. :class:`EmbeddingTrainer` holds the net, the optimiser and the
-:class:`~atnet_rl.train_state.TrainState`; subclass it and override :meth:`compute_loss` to train
-with another objective.
+:class:`~atnet_rl.embedding_trainer_state.TrainState`; subclass it and override
+:meth:`compute_loss` to train with another objective.
 
 Checkpoints are the net's own checkpoint dict (``{"architecture", "config", "state_dict"}``, so
 :func:`atnet_rl.nets.load_embedding_net` reads them) plus the optimizer state, the train state,
@@ -48,16 +48,8 @@ from tqdm.auto import tqdm
 from atnet_rl.config import ConfigError, MissingFileError, load_config, save_config, to_dict
 from atnet_rl.data import MultiViewVideos, TimeContrastiveSampler, open_split
 from atnet_rl.distributed import Distributed, resolve_device, setup_distributed
-from atnet_rl.evaluation import ComparisonResult, compare_runs, embed_dataset
-from atnet_rl.files import torch_save
-from atnet_rl.logging import RunLogger
-from atnet_rl.losses import time_contrastive_loss
-from atnet_rl.memory import peak_memory_bytes
-from atnet_rl.metrics import alignment_error
-from atnet_rl.nets import EmbeddingNet, build_net
-from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.train_config import job_schema
-from atnet_rl.train_state import (
+from atnet_rl.embedding_trainer_config import job_schema
+from atnet_rl.embedding_trainer_state import (
     BEST,
     LAST,
     TrainResult,
@@ -67,6 +59,14 @@ from atnet_rl.train_state import (
     rng_state,
     set_rng_state,
 )
+from atnet_rl.evaluation import ComparisonResult, compare_runs, embed_dataset
+from atnet_rl.files import torch_save
+from atnet_rl.losses import time_contrastive_loss
+from atnet_rl.memory import peak_memory_bytes
+from atnet_rl.metrics import alignment_error
+from atnet_rl.nets import EmbeddingNet, build_net
+from atnet_rl.nets.checkpoint import read_checkpoint
+from atnet_rl.run_logger import RunLogger
 
 __all__ = [
     "BEST", "LAST", "ComparisonResult", "EmbeddingTrainer", "StepCallback", "TrainResult",
@@ -86,7 +86,7 @@ def load_embedding_config(
 ) -> DictConfig:
     """:func:`atnet_rl.config.load_config` on ``<config_dir>/<job or "base">.yaml`` with the
     variant file (``"tcn"``: ``<config_dir>/tcn.yaml``, or a YAML path) as its layer, typed by
-    the job's schema (:func:`atnet_rl.train_config.job_schema`)."""
+    the job's schema (:func:`atnet_rl.embedding_trainer_config.job_schema`)."""
     return load_config(Path(config_dir) / f"{job or 'base'}.yaml", overrides,
                        layers=[variant] if variant is not None else [], schema=job_schema(job))
 

@@ -17,6 +17,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from atnet_rl.agents.collectors import check_backend
+from atnet_rl.agents.embedding_checks import (
+    EmbeddingMismatchError,
+    check_cameras,
+    check_embedding,
+)
 from atnet_rl.agents.expert_video import (
     ExpertVideo,
     ExpertVideoError,
@@ -25,15 +30,13 @@ from atnet_rl.agents.expert_video import (
     load_expert_video,
     record_expert_demo,
 )
-from atnet_rl.agents.factories import make_cluster
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, InputError, MissingFileError
+from atnet_rl.config import ConfigError, MissingFileError
+from atnet_rl.ddpg_recipe.factories import make_cluster
 from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import (
-    EmbeddingNet,
     ImageSizeError,
-    architecture_class,
     check_image_size,
     load_embedding_net,
 )
@@ -55,24 +58,6 @@ POSITIVE_FLOATS = ("reward.scale", "optim.lr_actor", "optim.lr_critic", "optim.u
                    "eval.video_fps", "collector.ray.sync_timeout_s")
 SEED_KEYS = ("seed", "expert.seed")
 SEED_END = 2**32  # numpy's seeds are 0 <= seed < 2**32
-
-
-class EmbeddingMismatchError(InputError):
-    """The embedding checkpoint holds another architecture than the one asked for, or was trained
-    on other cameras than the env's."""
-
-
-def check_embedding(net: EmbeddingNet, architecture: str, image_size: int, source: str) -> None:
-    """Raises unless ``net`` is ``architecture`` (:class:`EmbeddingMismatchError`) built for the
-    env camera's ``image_size`` (:class:`atnet_rl.nets.ImageSizeError`)."""
-    expected = architecture_class(architecture).architecture
-    if net.architecture != expected:
-        raise EmbeddingMismatchError(
-            f"{source} holds a {net.architecture} embedding, expected {expected} "
-            f"(embedding.architecture={architecture})"
-        )
-    check_image_size(net.image_size, image_size, f"the env camera (checkpoint {source})",
-                     "env.image_size")
 
 
 def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo | None:
@@ -219,7 +204,7 @@ def multi_view(cfg: DictConfig) -> bool:
 def ensure_demos(cfg: DictConfig) -> Path:
     """The embedding's demo dataset, as long as the agent's episodes and with as many beads."""
     import envs
-    from envs.recording import DatasetPreset
+    from envs.dataset import DatasetPreset
 
     preset = cfg.demos.preset
     if preset is None:
@@ -250,38 +235,6 @@ def _stale_expert(meta: dict, camera: str) -> bool:
     recorded = meta.get("camera_specs", {}).get(camera)
     return ("task_state" not in meta or recorded != camera_specs([camera])[camera]
             or not same_rendering(meta))
-
-
-def check_cameras(checkpoint: dict, camera: str, source: str,
-                  role: str = "policy camera (env.policy_camera)") -> None:
-    """Raises :class:`EmbeddingMismatchError` unless the embedding in ``checkpoint`` was trained
-    on demos seen by ``camera`` as the env has it (same eye, target and field of view). A
-    checkpoint that names no cameras (trained on a user's videos) is taken as it is; one that
-    does must also have been drawn as the env draws (``envs.scene.rendering``)."""
-    from envs.recording import camera_specs, drawn_as, same_rendering
-    from envs.scene import rendering
-
-    trained = checkpoint.get("cameras") or {}
-    if not trained:
-        return
-    if camera not in trained:
-        raise EmbeddingMismatchError(
-            f"{source} was trained on the cameras {sorted(trained)}, not on the env's {role} "
-            f"{camera!r}: pick one of those or train an embedding for it (embedding.train=true)"
-        )
-    current = camera_specs([camera])[camera]
-    if trained[camera] != current:
-        raise EmbeddingMismatchError(
-            f"{source} was trained on {camera!r} placed at {trained[camera]}, the env has it at "
-            f"{current} (another camera framing): train an embedding for these cameras "
-            "(embedding.train=true)"
-        )
-    if not same_rendering(checkpoint):
-        raise EmbeddingMismatchError(
-            f"{source} was trained on images drawn with {drawn_as(checkpoint)}, the env draws "
-            f"{rendering()} (an earlier bead drawing): train an embedding for this env "
-            "(embedding.train=true)"
-        )
 
 
 def checkpoint_seeds(path: Path) -> set[int]:
@@ -443,7 +396,7 @@ def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
                      config_dir: Path) -> Path:
     """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
     (and reused when present)."""
-    from atnet_rl.train import load_embedding_config, train_embedding
+    from atnet_rl.embedding_trainer import load_embedding_config, train_embedding
 
     source = embedding_source(cfg, architecture)
     if source is not None:

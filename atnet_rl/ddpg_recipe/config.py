@@ -54,7 +54,7 @@ class StateConfig:
 
 @dataclass
 class DemoCounts:
-    """Demos per split (the fields of :class:`envs.recording.DatasetPreset`)."""
+    """Demos per split (the fields of :class:`envs.dataset.DatasetPreset`)."""
 
     train: int = MISSING
     train_failed: int = MISSING
