@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import enum
 import functools
 import inspect
 import os
@@ -146,9 +147,12 @@ _NAMES = {
 
 
 def describe_type(annotation: Any) -> str:
-    """``int | None`` -> ``"an int or null"``, ``list[int]`` -> ``"a list of ints"``."""
+    """``int | None`` -> ``"an int or null"``, ``list[int]`` -> ``"a list of ints"``, an
+    :class:`~enum.Enum` -> ``"one of ['a', 'b']"``."""
     inner, optional = _split_optional(annotation)
-    if typing.get_origin(inner) in (list, tuple):
+    if isinstance(inner, type) and issubclass(inner, enum.Enum):
+        text = f"one of {[member.name for member in inner]}"
+    elif typing.get_origin(inner) in (list, tuple):
         (item,) = typing.get_args(inner)[:1] or (Any,)
         text = f"a list of {_NAMES.get(item, (None, 'values'))[1]}"
     elif dataclasses.is_dataclass(inner):
@@ -237,10 +241,12 @@ def apply_layer(cfg: DictConfig, layer: DictConfig, source: str) -> None:
 def apply_overrides(
     cfg: DictConfig, overrides: Iterable[str], source: str = "command line"
 ) -> None:
-    """Set dotted ``key=value`` pairs in place; values are parsed as YAML (``3`` is an int)."""
+    """Set dotted ``key=value`` pairs in place; OmegaConf's dotlist parser reads each value as
+    YAML (``3`` is an int), except that an empty value is the empty string (not null)."""
     for text in overrides:
         key, raw = _split_override(text)
-        value = OmegaConf.create(f"v: {raw}").v if raw.strip() else ""
+        parsed = OmegaConf.from_dotlist([f"{key}={raw}"])
+        value = OmegaConf.select(parsed, key) if raw.strip() else ""
         _set(cfg, key, value, source)
 
 
@@ -372,4 +378,4 @@ def save_config(cfg: DictConfig, path: str | os.PathLike) -> None:
 
 def to_dict(cfg: DictConfig) -> dict[str, Any]:
     """A plain ``dict`` copy of ``cfg`` (for checkpoints and loggers)."""
-    return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)  # type: ignore[return-value]

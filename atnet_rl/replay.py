@@ -350,7 +350,8 @@ class PrioritizedCombinedSampler(PrioritizedSampler):
         forced, queue = self._queue[:count], self._queue[count:]
         missing = count - forced.numel()
         if missing:
-            forced = torch.cat([forced, newest.repeat(-(-missing // newest.numel()))[:missing]])
+            repeats = math.ceil(missing / newest.numel())
+            forced = torch.cat([forced, newest.repeat(repeats)[:missing]])
         return forced, queue
 
     def _tree_value(self, index: torch.Tensor) -> torch.Tensor:

@@ -21,6 +21,7 @@ loads robots only from files); mesh paths in it are absolute paths into ``pybull
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import re
 import tempfile
@@ -264,7 +265,7 @@ def _spawn_beads(bc: BulletClient, robot: int, num_beads: int) -> tuple[int, ...
     offsets = (np.arange(per_row) - (per_row - 1) / 2) * spacing
     local = [
         (x, y, BEAD_RADIUS + 0.001 + layer * spacing)
-        for layer in range(-(-num_beads // per_row**2))
+        for layer in range(math.ceil(num_beads / per_row**2))
         for x in offsets
         for y in offsets
     ][:num_beads]

@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 import torch
 import tqdm
-from omegaconf import DictConfig
 
 from atnet_rl.agents import (
     ExpertVideo,
@@ -84,7 +83,7 @@ def log_evaluations(rows: list[dict[str, float]], logger: RunLogger, bar: tqdm.t
 
 
 def train_ddpg(
-    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, run_dir: Path,
+    cfg: DDPGConfig, embedding_checkpoint: Path, expert: ExpertVideo, run_dir: Path,
 ) -> dict[str, Any]:
     """Trains and evaluates one DDPG agent; resumes from ``run_dir/checkpoint.pt`` if present."""
     checkpoint, progress, timer = TrainingCheckpoint(run_dir), Progress(), StageTimer()

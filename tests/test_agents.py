@@ -443,6 +443,8 @@ def test_learning_rates_follow_the_half_cosine_and_a_resumed_learner_continues_i
                       spec, lr_decay_to=0.2, total_updates=16)
     resumed.load_state_dict(learner.state_dict())
     assert resumed.lr_factor() == pytest.approx(0.2 + 0.8 * 0.5 * (1 + math.cos(math.pi * 12 / 16)))
+    # its rates are its own schedule's at 12 of 16 updates, not the stored ones of 8
+    assert resumed.optim_actor.param_groups[0]["lr"] == pytest.approx(3e-4 * resumed.lr_factor())
 
 
 def test_total_updates_counts_the_batches_that_learn():

@@ -173,7 +173,7 @@ def test_embedding_schema_types_the_values_on_load():
     ("state.time_feature=1", r"state.time_feature must be true or false, got 1"),
     ("state.time_feature=null", r"state.time_feature must be true or false, got null"),
     ("run.name=null", r"run.name must be a string, got null"),
-    ("env.layout=true", r"env.layout must be a string, got True"),
+    ("env.layout=true", r"env.layout must be one of \[.expert., .random.\], got True"),
     ("expert.fps=fast", r"expert.fps must be a number or null, got 'fast'"),
     ("network.hidden_sizes=[16,x]", r"hidden_sizes must be a list of ints, got \[16, 'x'\]"),
     ("network.hidden_sizes=16", r"network.hidden_sizes must be a list of ints, got 16"),

@@ -51,7 +51,7 @@ from atnet_rl.ddpg_recipe.stages import (
     embedding_source,
     ensemble_sources,
     ensure_expert,
-    trainer_overrides,
+    trainer_config,
 )
 from atnet_rl.embedding_trainer import load_embedding_config
 from atnet_rl.files import torch_save
@@ -113,8 +113,7 @@ def test_the_embedding_is_trained_with_the_recipes_batch_shape(shared, tmp_path)
     config_dir = ROOT / "recipes" / "configs" / "embedding"
     for preset, shape in (([], (8, 4)), (["preset=paper"], None)):
         cfg = load_config(CONFIG, preset, schema=DDPGConfig)
-        trainer = load_embedding_config(config_dir, "atnet",
-                                        trainer_overrides(cfg, "atnet", tmp_path))
+        trainer = trainer_config(cfg, "atnet", tmp_path, config_dir)
         if shape is None:  # null: the trainer's paper preset keeps its own batches
             shape = tuple(load_embedding_config(config_dir, "atnet", ["preset=paper"]).data[k]
                           for k in ("sequences_per_batch", "steps_per_sequence"))

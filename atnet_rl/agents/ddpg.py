@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch.optim.lr_scheduler import LambdaLR
 from torchrl.data import TensorDictReplayBuffer, TensorSpec
 from torchrl.data.postprocs import MultiStep
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
@@ -125,6 +126,9 @@ class Learner:
             critic_params.flatten_keys().values(), lr=self.lr_critic,
             weight_decay=self.weight_decay, foreach=True,
         )
+        # stepped once per update, so that a scheduler's epoch is the learner's update count
+        self.schedulers = [LambdaLR(optim, self.lr_factor_at)
+                           for optim in (self.optim_actor, self.optim_critic)]
 
     def _losses(self, batch: TensorDictBase, actor_step: bool) -> tuple[torch.Tensor, ...]:
         if self.kind == "ddpg":
@@ -158,20 +162,21 @@ class Learner:
             torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
         optimizer.step()
 
-    def lr_factor(self) -> float:
-        """The learning rates' current fraction of their start values."""
-        progress = min(self.updates / max(self.total_updates, 1), 1.0)
+    def lr_factor_at(self, updates: int) -> float:
+        """The learning rates' fraction of their start values after ``updates`` updates."""
+        progress = min(updates / max(self.total_updates, 1), 1.0)
         cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
         return self.lr_decay_to + (1.0 - self.lr_decay_to) * cosine
 
+    def lr_factor(self) -> float:
+        """The learning rates' current fraction of their start values."""
+        return self.lr_factor_at(self.updates)
+
     def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
-        """``count`` updates on batches of ``buffer``; returns the mean losses."""
+        """``count`` updates on batches of ``buffer``, all at the rates of the update count
+        before them; returns the mean losses."""
         value_total = actor_total = 0.0
         factor = self.lr_factor()
-        pairs = ((self.optim_actor, self.lr_actor), (self.optim_critic, self.lr_critic))
-        for optimizer, lr in pairs:
-            for group in optimizer.param_groups:
-                group["lr"] = lr * factor
         for k in range(count):
             batch = self.end_at_horizon(buffer.sample())
             actor_step = (self.updates + k) % self.policy_delay == 0
@@ -181,6 +186,9 @@ class Learner:
             value_total += value_loss.item()
             actor_total += actor_loss.item()
         self.updates += count
+        for scheduler in self.schedulers:
+            for _ in range(count):
+                scheduler.step()
         count = max(count, 1)
         return {"loss_value": value_total / count, "loss_actor": actor_total / count,
                 "updates": self.updates, "lr_factor": factor}
@@ -194,6 +202,13 @@ class Learner:
         self.optim_actor.load_state_dict(state["optim_actor"])
         self.optim_critic.load_state_dict(state["optim_critic"])
         self.updates = int(state["updates"])
+        # The rates as the scheduler would set them now: a checkpoint of another schedule length
+        # (total_updates), or written before the rates were set after each call, holds others.
+        for scheduler in self.schedulers:
+            scheduler.last_epoch = self.updates
+            for group, base in zip(scheduler.optimizer.param_groups, scheduler.base_lrs,
+                                   strict=True):
+                group["lr"] = base * self.lr_factor()
 
 
 @dataclass

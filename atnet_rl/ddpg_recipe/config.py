@@ -5,7 +5,11 @@ The YAML file (``recipes/configs/ddpg_pour.yaml``) is the documented source of e
 ``MISSING`` here, and :func:`atnet_rl.config.load_config` (``schema=DDPGConfig``) refuses a YAML
 file that lacks a key of the schema or holds one it does not declare, so the two cannot drift.
 With the schema, ``cfg.env.image_size`` is an ``int`` where it is read, ``optim.lr_actor=1e-3`` a
-``float``, and ``state.time_feature=1`` an error naming the key, the value and the type.
+``float``, and ``state.time_feature=1`` an error naming the key, the value and the type. A key
+with a fixed set of values is a :class:`~enum.StrEnum` of them, built from the library's own
+list (``collector.backend`` from ``atnet_rl.agents.collectors.BACKENDS``): ``threads`` there is
+an error naming the key and the valid values, and a value read from the config compares, hashes
+and formats as its string (``cfg.collector.backend == "single"``).
 
 Examples:
     >>> cfg = load_config("recipes/configs/ddpg_pour.yaml", ["optim.lr_actor=1e-3"],
@@ -17,8 +21,37 @@ Examples:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 from omegaconf import MISSING
+
+from atnet_rl.agents.actor_critic import ACTIVATIONS, EXPLORATION_KINDS
+from atnet_rl.agents.collectors import BACKENDS
+from atnet_rl.agents.ddpg import LOSS_FUNCTIONS, LOSS_KINDS
+from atnet_rl.agents.reward_sources import REWARD_SOURCES
+from envs.cameras import CAMERAS, SEEN_CAMERAS
+from envs.dataset import DATASET_PRESETS
+from envs.expert import FAILURE_KINDS
+
+
+def choices(name: str, values: tuple[str, ...] | list[str]) -> type[StrEnum]:
+    """A :class:`~enum.StrEnum` ``name`` whose members are ``values`` (each named as itself)."""
+    return StrEnum(name, {value: value for value in values})
+
+
+Layout = choices("Layout", ("expert", "random"))  # envs: the expert's scene, or a random one
+SeenCamera = choices("SeenCamera", SEEN_CAMERAS)
+Camera = choices("Camera", list(CAMERAS))
+DatasetPresetName = choices("DatasetPresetName", list(DATASET_PRESETS))
+Architecture = choices("Architecture", ("atnet", "tcn"))  # atnet_rl.nets.architecture_class
+ShippedSet = choices("ShippedSet", ("auto", "one_view", "multi_view"))
+Failure = choices("Failure", FAILURE_KINDS)
+RewardSource = choices("RewardSource", REWARD_SOURCES)
+LossKind = choices("LossKind", LOSS_KINDS)
+LossFunction = choices("LossFunction", LOSS_FUNCTIONS)
+Activation = choices("Activation", list(ACTIVATIONS))
+ExplorationKind = choices("ExplorationKind", EXPLORATION_KINDS)
+Backend = choices("Backend", BACKENDS)
 
 __all__ = [
     "BufferConfig", "CollectorConfig", "DDPGConfig", "DemoCounts", "DemosConfig",
@@ -38,10 +71,10 @@ class RunConfig:
 @dataclass
 class EnvConfig:
     image_size: int = MISSING
-    policy_camera: str = MISSING
+    policy_camera: SeenCamera = MISSING
     num_beads: int = MISSING
     max_episode_steps: int = MISSING
-    layout: str = MISSING
+    layout: Layout = MISSING
     terminate_on_failure: bool = MISSING
     embedding_device: str = MISSING
 
@@ -67,7 +100,7 @@ class DemoCounts:
 @dataclass
 class DemosConfig:
     root: str = MISSING
-    preset: str | None = MISSING
+    preset: DatasetPresetName | None = MISSING
     counts: DemoCounts = field(default_factory=DemoCounts)
     workers: int = MISSING
 
@@ -80,7 +113,7 @@ class EmbeddingCheckpoints:
 
 @dataclass
 class EmbeddingConfig:
-    architecture: str = MISSING
+    architecture: Architecture = MISSING
     train: bool = MISSING
     checkpoints: EmbeddingCheckpoints = field(default_factory=EmbeddingCheckpoints)
     config_dir: str = MISSING
@@ -92,21 +125,21 @@ class EmbeddingConfig:
     paper_preset: bool = MISSING
     pretrained: str | None = MISSING
     overrides: list[str] = MISSING
-    shipped: str = MISSING
+    shipped: ShippedSet = MISSING
 
 
 @dataclass
 class ExpertConfig:
     video: str | None = MISSING
-    camera: str | None = MISSING
+    camera: Camera | None = MISSING
     seed: int = MISSING
-    failure: str | None = MISSING
+    failure: Failure | None = MISSING
     fps: float | None = MISSING
 
 
 @dataclass
 class RewardConfig:
-    source: str = MISSING
+    source: RewardSource = MISSING
     ensemble: list[str] | None = MISSING
     scale: float = MISSING
     window: int = MISSING
@@ -124,13 +157,13 @@ class BufferConfig:
 
 @dataclass
 class LossConfig:
-    kind: str = MISSING
+    kind: LossKind = MISSING
     policy_noise: float = MISSING
     noise_clip: float = MISSING
     policy_delay: int = MISSING
     gamma: float = MISSING
     n_steps: int = MISSING
-    loss_function: str = MISSING
+    loss_function: LossFunction = MISSING
     target_update_eps: float = MISSING
     bootstrap_time_limit: bool = MISSING
 
@@ -138,7 +171,7 @@ class LossConfig:
 @dataclass
 class NetworkConfig:
     hidden_sizes: list[int] = MISSING
-    activation: str = MISSING
+    activation: Activation = MISSING
     layer_norm: bool = MISSING
 
 
@@ -149,7 +182,7 @@ class PopulationConfig:
 
 @dataclass
 class ExplorationConfig:
-    kind: str = MISSING
+    kind: ExplorationKind = MISSING
     sigma: float = MISSING
     sigma_end: float = MISSING
     annealing_frames: int = MISSING
@@ -166,7 +199,7 @@ class RayConfig:
 
 @dataclass
 class CollectorConfig:
-    backend: str = MISSING
+    backend: Backend = MISSING
     total_frames: int = MISSING
     frames_per_batch: int = MISSING
     init_random_frames: int = MISSING

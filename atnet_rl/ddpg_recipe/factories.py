@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import BaseCollector
 from torchrl.data import TensorDictReplayBuffer
@@ -33,6 +32,7 @@ from atnet_rl.agents.keys import ENSEMBLE_KEY_PREFIX
 from atnet_rl.agents.population import Population
 from atnet_rl.agents.reward_sources import AlignmentTarget, alignment_target
 from atnet_rl.agents.throughput import StageTimer
+from atnet_rl.ddpg_recipe.config import DDPGConfig
 from atnet_rl.distributed import resolve_device
 from atnet_rl.nets import EmbeddingNet, load_embedding_net
 from atnet_rl.replay import make_replay_buffer
@@ -52,7 +52,7 @@ class Envs:
 
 
 def make_envs(
-    cfg: DictConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0,
+    cfg: DDPGConfig, embedding_checkpoint: Path, expert: ExpertVideo, first_episode: int = 0,
     ensemble: Sequence[Path] = (),
 ) -> Envs:
     """The embedding net, the train env and the eval env (pixels kept for the video).
@@ -131,7 +131,7 @@ def make_reward_ensemble(
 EVAL_SEED_OFFSET = 1_000_003  # start poses of the evaluations during training
 
 
-def make_evaluator(cfg: DictConfig, envs: Envs, population: Population, expert: ExpertVideo,
+def make_evaluator(cfg: DDPGConfig, envs: Envs, population: Population, expert: ExpertVideo,
                    progress: Progress, timer: StageTimer) -> Evaluator:
     """The run's evaluations (``eval`` block) and its kept actor: during training in a second
     process with ``eval.background`` (and evaluations during training), else in this one."""
@@ -145,13 +145,13 @@ def make_evaluator(cfg: DictConfig, envs: Envs, population: Population, expert: 
                      cfg.eval.every_frames, cfg.collector.frames_per_batch, background)
 
 
-def evaluates_in_background(cfg: DictConfig) -> bool:
+def evaluates_in_background(cfg: DDPGConfig) -> bool:
     """Whether the run's evaluations during training run in a second process
     (:func:`make_evaluator`)."""
     return bool(cfg.eval.background and cfg.eval.every_frames)
 
 
-def make_cluster(cfg: DictConfig) -> RayCluster:
+def make_cluster(cfg: DDPGConfig) -> RayCluster:
     """Where the ``ray`` backend's collectors run (``collector.ray``); each actor reserves a CPU
     per env worker."""
     return RayCluster(cfg.collector.ray.address, cfg.collector.ray.num_cpus,
@@ -160,7 +160,7 @@ def make_cluster(cfg: DictConfig) -> RayCluster:
 
 
 def make_agent(
-    cfg: DictConfig, env: TransformedEnv
+    cfg: DDPGConfig, env: TransformedEnv
 ) -> tuple[TensorDictSequential, TensorDictSequential, Learner]:
     """The actor, the exploration policy around it and the learner (``network``,
     ``exploration``, ``loss`` and ``optim`` blocks)."""
@@ -185,7 +185,7 @@ def make_agent(
     return actor, policy, learner
 
 
-def make_population(cfg: DictConfig, env: TransformedEnv) -> Population:
+def make_population(cfg: DDPGConfig, env: TransformedEnv) -> Population:
     """``population.size`` agents of :func:`make_agent`, collecting in turns with member 0's
     exploration noise (:class:`~atnet_rl.agents.population.Population`)."""
     agents = [make_agent(cfg, env) for _ in range(cfg.population.size)]
@@ -195,7 +195,7 @@ def make_population(cfg: DictConfig, env: TransformedEnv) -> Population:
 
 
 def make_train_collector(
-    cfg: DictConfig, envs: Envs, population: Population, frames: int, in_flight: dict | None,
+    cfg: DDPGConfig, envs: Envs, population: Population, frames: int, in_flight: dict | None,
     timer: StageTimer,
 ) -> BaseCollector | PipelinedCollector | None:
     """The collector of ``collector.backend`` for the run's frames after ``frames`` (those a
@@ -211,12 +211,12 @@ def make_train_collector(
         prepare=population.ready, timer=timer)
 
 
-def updates_per_batch(cfg: DictConfig) -> int:
+def updates_per_batch(cfg: DDPGConfig) -> int:
     """Gradient updates after each collector batch (``optim.utd_ratio`` per frame, at least 1)."""
     return max(round(cfg.optim.utd_ratio * cfg.collector.frames_per_batch), 1)
 
 
-def total_updates(cfg: DictConfig) -> int:
+def total_updates(cfg: DDPGConfig) -> int:
     """The updates of the whole run, as the recipe's loop makes them: one batch's worth after
     every batch that ends at or past ``collector.init_random_frames`` (the collector rounds
     ``total_frames`` up to whole batches)."""
@@ -227,7 +227,7 @@ def total_updates(cfg: DictConfig) -> int:
     return updates_per_batch(cfg) * learning
 
 
-def make_buffer(cfg: DictConfig) -> tuple[TensorDictReplayBuffer, int]:
+def make_buffer(cfg: DDPGConfig) -> tuple[TensorDictReplayBuffer, int]:
     """The prioritised combined replay buffer and the number of updates per collector batch;
     each new transition is forced into exactly one of those updates."""
     frames, updates = cfg.collector.frames_per_batch, updates_per_batch(cfg)
@@ -239,7 +239,7 @@ def make_buffer(cfg: DictConfig) -> tuple[TensorDictReplayBuffer, int]:
     return buffer, updates
 
 
-def make_nstep(cfg: DictConfig) -> MultiStep | None:
+def make_nstep(cfg: DDPGConfig) -> MultiStep | None:
     """``loss.n_steps``-step targets for the buffer (``None`` for 1): TorchRL's ``MultiStep``
     writes ``steps_to_next_obs``, which the value estimator turns into ``gamma ** n``."""
     return MultiStep(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 
 from atnet_rl.agents.collectors import check_backend
 from atnet_rl.agents.embedding_checks import (
@@ -32,9 +32,12 @@ from atnet_rl.agents.expert_video import (
 )
 from atnet_rl.agents.reward_sources import check_reward_source
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, MissingFileError
+from atnet_rl.config import ConfigError, MissingFileError, apply_layer, apply_overrides
+from atnet_rl.ddpg_recipe.config import DDPGConfig
 from atnet_rl.ddpg_recipe.factories import make_cluster
 from atnet_rl.distributed import resolve_device
+from atnet_rl.embedding_trainer import load_embedding_config, train_embedding
+from atnet_rl.embedding_trainer_config import EmbeddingTrainConfig
 from atnet_rl.nets import (
     ImageSizeError,
     check_image_size,
@@ -42,7 +45,6 @@ from atnet_rl.nets import (
 )
 from atnet_rl.nets.checkpoint import read_checkpoint
 
-ARCHITECTURES = ("atnet", "tcn")  # the config's names (atnet_rl.nets.architecture_class)
 # Integer keys and the least value each can take; a zero or negative count or interval would
 # divide by zero, loop without end or report an untrained agent after the whole budget.
 LEAST_INTS = {
@@ -60,25 +62,15 @@ SEED_KEYS = ("seed", "expert.seed")
 SEED_END = 2**32  # numpy's seeds are 0 <= seed < 2**32
 
 
-def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo | None:
-    """Every user input that can be wrong, checked before demos, training or anything else.
+def check_inputs(cfg: DDPGConfig, architectures: Sequence[str]) -> ExpertVideo | None:
+    """Every user input that can be wrong, checked before demos, training or anything else
+    (the types and the choice keys' values were checked as the config loaded: ``DDPGConfig``).
 
     Returns:
         The user's expert video when ``expert.video`` is set (read and checked), else None.
     """
-    import envs
-
     check_run_name(cfg.run.name)
     check_numbers(cfg)
-    for name in architectures:
-        if name not in ARCHITECTURES:
-            raise ConfigError(
-                f"embedding.architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}"
-            )
-    if not isinstance(cfg.state.time_feature, bool):
-        raise ConfigError(
-            f"state.time_feature must be true or false, got {cfg.state.time_feature!r}"
-        )
     try:
         check_reward_source(cfg.reward.source, user_video=cfg.expert.video is not None)
     except ValueError as err:
@@ -88,18 +80,10 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
                           f"got {cfg.population.size!r}")
     if not 0.0 < cfg.optim.lr_decay_to <= 1.0:
         raise ConfigError(f"optim.lr_decay_to must be in (0, 1], got {cfg.optim.lr_decay_to!r}")
-    if cfg.env.policy_camera not in envs.SEEN_CAMERAS:
-        raise ConfigError(
-            f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
-            f"expected one of {envs.SEEN_CAMERAS} (the paper's expert is seen in training)"
-        )
     check_embedding_device(cfg)
-    if cfg.env.layout not in ("expert", "random"):
-        raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
-    check_expert_camera(cfg)
-    if cfg.embedding.shipped not in SHIPPED_SETS:
-        raise ConfigError(f"embedding.shipped must be one of {list(SHIPPED_SETS)}, got "
-                          f"{cfg.embedding.shipped!r}")
+    if cfg.expert.camera is not None and cfg.expert.video is not None:
+        raise ConfigError("expert.camera films the expert recorded here; your expert.video was "
+                          "filmed already: use expert.camera=null")
     if cfg.expert.video is not None:
         try:
             expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
@@ -114,8 +98,6 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             + (f" times collector.num_collectors={c.num_collectors}"
                if c.num_collectors > 1 else "")
         )
-    if not isinstance(cfg.embedding.train, bool):
-        raise ConfigError(f"embedding.train must be true or false, got {cfg.embedding.train!r}")
     for name in architectures:
         path = embedding_source(cfg, name)
         if path is None:  # trained here
@@ -155,7 +137,7 @@ def check_run_name(name: str) -> None:
                           f"empty): the run lands in run.root/run.name; got {name!r}")
 
 
-def check_numbers(cfg: DictConfig) -> None:
+def check_numbers(cfg: DDPGConfig) -> None:
     """Raises :class:`ConfigError` for a count, interval, scale or seed out of its range
     (:data:`LEAST_INTS`, :data:`POSITIVE_FLOATS`, :data:`SEED_KEYS`), naming the key."""
     for key, least in LEAST_INTS.items():
@@ -181,7 +163,7 @@ def check_numbers(cfg: DictConfig) -> None:
                           f"buffer.capacity={cfg.buffer.capacity}")
 
 
-def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
+def embedding_source(cfg: DDPGConfig, architecture: str) -> Path | None:
     """The checkpoint the run uses for ``architecture``: the user's (``embedding.checkpoints``),
     else the shipped one unless ``embedding.train``; None when it is to be trained here."""
     given = cfg.embedding.checkpoints[architecture]
@@ -190,10 +172,7 @@ def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
     return None if cfg.embedding.train else shipped_checkpoint(architecture, multi_view(cfg))
 
 
-SHIPPED_SETS = ("auto", "one_view", "multi_view")  # embedding.shipped
-
-
-def multi_view(cfg: DictConfig) -> bool:
+def multi_view(cfg: DDPGConfig) -> bool:
     """Whether the run starts from the shipped multi-view embeddings (``embedding.shipped``):
     ``auto`` takes them when the expert is filmed from another camera than the agent's."""
     if cfg.embedding.shipped != "auto":
@@ -201,7 +180,7 @@ def multi_view(cfg: DictConfig) -> bool:
     return cfg.expert.video is not None or expert_camera(cfg) != cfg.env.policy_camera
 
 
-def ensure_demos(cfg: DictConfig) -> Path:
+def ensure_demos(cfg: DDPGConfig) -> Path:
     """The embedding's demo dataset, as long as the agent's episodes and with as many beads."""
     import envs
     from envs.dataset import DatasetPreset
@@ -242,7 +221,7 @@ def checkpoint_seeds(path: Path) -> set[int]:
     return {int(seed) for seed in read_checkpoint(path).get("demo_seeds", [])}
 
 
-def check_embedding_device(cfg: DictConfig) -> None:
+def check_embedding_device(cfg: DDPGConfig) -> None:
     """Raises :class:`ConfigError` unless ``env.embedding_device`` names a device this machine
     has: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (``cuda`` when torch sees one)."""
     setting = cfg.env.embedding_device
@@ -264,28 +243,12 @@ def check_embedding_device(cfg: DictConfig) -> None:
                           "or auto")
 
 
-def check_expert_camera(cfg: DictConfig) -> None:
-    """Raises :class:`ConfigError` unless ``expert.camera`` is null or names a camera of the pour
-    world (``envs.CAMERAS``), for an expert recorded here."""
-    import envs
-
-    camera = cfg.expert.camera
-    if camera is None:
-        return
-    if camera not in envs.CAMERAS:
-        raise ConfigError(f"expert.camera={camera!r} is not a camera of the pour world; expected "
-                          f"one of {list(envs.CAMERAS)} (null: env.policy_camera)")
-    if cfg.expert.video is not None:
-        raise ConfigError("expert.camera films the expert recorded here; your expert.video was "
-                          "filmed already: use expert.camera=null")
-
-
-def expert_camera(cfg: DictConfig) -> str:
+def expert_camera(cfg: DDPGConfig) -> str:
     """The camera the recorded expert is filmed from: ``expert.camera``, else the policy camera."""
     return cfg.expert.camera or cfg.env.policy_camera
 
 
-def ensemble_sources(cfg: DictConfig) -> list[Path]:
+def ensemble_sources(cfg: DDPGConfig) -> list[Path]:
     """The reward ensemble's members: ``reward.ensemble``'s checkpoints, or with ``null`` the
     shipped members (:func:`atnet_rl.assets.shipped_ensemble`) where the run's reward is the
     shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, not
@@ -298,7 +261,7 @@ def ensemble_sources(cfg: DictConfig) -> list[Path]:
     return shipped_ensemble(multi_view(cfg)) if shipped else []
 
 
-def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> None:
+def check_reward_ensemble(cfg: DDPGConfig, own: Sequence[Path | None] = ()) -> None:
     """Raises unless every member of the reward ensemble (:func:`ensemble_sources`) is an
     embedding checkpoint, other than the run's own (``own``) and each other, that can embed the
     env's policy camera, in a run whose reward is the policy camera's embedding
@@ -330,7 +293,7 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
         check_cameras(checkpoint, cfg.env.policy_camera, str(path))
 
 
-def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
+def ensure_expert(cfg: DDPGConfig, demo_seeds: set[int],
                   user_video: ExpertVideo | None) -> ExpertVideo:
     """The expert video: the user's, or one recorded from :func:`expert_camera` with a seed that
     none of ``demo_seeds`` (the embeddings' training demos) is. A user's demo directory that
@@ -352,7 +315,7 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
     return _expert_from(cfg, expert_camera(cfg))
 
 
-def _expert_from(cfg: DictConfig, camera: str) -> ExpertVideo:
+def _expert_from(cfg: DDPGConfig, camera: str) -> ExpertVideo:
     """The recorded expert demo of ``cfg`` seen from ``camera`` (recorded when missing)."""
     seed, failure = cfg.expert.seed, cfg.expert.failure
     steps, size = cfg.env.max_episode_steps, cfg.env.image_size
@@ -371,40 +334,41 @@ def _expert_from(cfg: DictConfig, camera: str) -> ExpertVideo:
 BATCH_SHAPE_KEYS = ("sequences_per_batch", "steps_per_sequence")
 
 
-def trainer_overrides(cfg: DictConfig, architecture: str, dataset: Path) -> list[str]:
-    """The embedding trainer's ``key=value`` overrides for this run's embedding."""
-    size = cfg.env.image_size
-    return [
-        f"seed={cfg.seed}",
-        f"run.root={cfg.embedding.output_root}",
-        f"run.name=ddpg_pour_{architecture}_{size}px_seed{cfg.seed}",
-        f"data.root={dataset}",
-        f"embedding.image_size={size}",
-        f"train.max_iterations={cfg.embedding.iterations}",
-        f"train.eval_every={cfg.embedding.eval_every}",
-        *[f"data.{key}={cfg.embedding[key]}" for key in BATCH_SHAPE_KEYS
-          if cfg.embedding[key] is not None],
-        f"train.num_threads={cfg.num_threads}",
-        f"logger.wandb={cfg.logger.use_wandb}",
-        *(["preset=paper"] if cfg.embedding.paper_preset else []),
-        *([f"embedding.pretrained={cfg.embedding.pretrained}"] if cfg.embedding.pretrained else []),
-        *cfg.embedding.overrides,
-    ]
+def trainer_config(cfg: DDPGConfig, architecture: str, dataset: Path,
+                   config_dir: Path) -> EmbeddingTrainConfig:
+    """The embedding trainer's typed config for this run's embedding: its ``config_dir`` files
+    for ``architecture`` (and their paper preset with ``embedding.paper_preset``), this run's
+    values set on it (each checked against the trainer's schema), then ``embedding.overrides``,
+    which win."""
+    trainer = load_embedding_config(config_dir, architecture,
+                                    ["preset=paper"] if cfg.embedding.paper_preset else [])
+    size, e = cfg.env.image_size, cfg.embedding
+    data = {key: e[key] for key in BATCH_SHAPE_KEYS if e[key] is not None}
+    ours = {
+        "seed": cfg.seed,
+        "run": {"root": e.output_root, "name": f"ddpg_pour_{architecture}_{size}px_seed{cfg.seed}"},
+        "data": {"root": str(dataset), **data},
+        "embedding": {"image_size": size,
+                      **({"pretrained": e.pretrained} if e.pretrained else {})},
+        "train": {"max_iterations": e.iterations, "eval_every": e.eval_every,
+                  "num_threads": cfg.num_threads},
+        "logger": {"wandb": cfg.logger.use_wandb},
+    }
+    apply_layer(trainer, OmegaConf.create(ours), source="the DDPG config")
+    apply_overrides(trainer, e.overrides, source="embedding.overrides")
+    return trainer
 
 
-def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
+def ensure_embedding(cfg: DDPGConfig, architecture: str, dataset: Path | None,
                      config_dir: Path) -> Path:
     """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
     (and reused when present)."""
-    from atnet_rl.embedding_trainer import load_embedding_config, train_embedding
-
     source = embedding_source(cfg, architecture)
     if source is not None:
         return source
     assert dataset is not None, "an embedding trained here needs the demos"
     size = cfg.env.image_size
-    overrides = trainer_overrides(cfg, architecture, dataset)
-    result = train_embedding(load_embedding_config(config_dir, architecture, overrides))
+    result = train_embedding(trainer_config(cfg, architecture, dataset, config_dir))
     check_embedding(load_embedding_net(result.best_checkpoint), architecture, size,
                     str(result.best_checkpoint))
     return Path(result.best_checkpoint)

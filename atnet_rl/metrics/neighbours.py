@@ -15,6 +15,8 @@ The chunk size is ``atnet_rl.metrics._BLOCK``, read from the package when a sear
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -90,7 +92,7 @@ def _nearest_index(queries: Tensor, candidates: Tensor,
     # One product gives |c|² - 2c·q, the distance less the query's constant |q|². Candidates on
     # the rows: that layout multiplies and reduces several times faster on CPU than its transpose.
     # Zero rows pad the candidates to whole groups of _GROUP; they are masked out below.
-    groups = -(-num_candidates // _GROUP)
+    groups = math.ceil(num_candidates / _GROUP)
     weights = torch.cat([candidates * -2, candidate_sq[:, None]], dim=1)
     weights = torch.cat([weights, weights.new_zeros(groups * _GROUP - num_candidates, dim + 1)])
     # Worst-case gap between that product and the elementwise sum, both in this dtype (γ_D
