@@ -54,13 +54,9 @@ from atnet_rl.ddpg_recipe.report import (
 )
 from atnet_rl.ddpg_recipe.stages import (
     check_inputs,
-    checkpoint_seeds,
-    dataset_seeds,
-    embedding_source,
     ensemble_sources,
-    ensure_demos,
+    ensure_demos_and_expert,
     ensure_embedding,
-    ensure_expert,
 )
 from atnet_rl.files import file_digest
 from atnet_rl.memory import peak_memory_bytes
@@ -178,16 +174,7 @@ def main(overrides: Sequence[str] = (), config_path: str | Path = CONFIG) -> dic
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     stages, started = StageTimer(), time.perf_counter()
-    sources = {name: embedding_source(cfg, name) for name in architectures}
-    dataset = None
-    demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources.values() if s is not None),
-                             *(checkpoint_seeds(p) for p in ensemble_sources(cfg)))
-    if None in sources.values():
-        with stages.stage("demos"):
-            dataset = ensure_demos(cfg)
-        demo_seeds |= dataset_seeds(dataset)
-    with stages.stage("expert"):
-        expert = ensure_expert(cfg, demo_seeds, user_video)
+    dataset, expert = ensure_demos_and_expert(cfg, architectures, user_video, stages)
     runs = {}
     for name in architectures:
         with stages.stage(f"embedding_{name}"):

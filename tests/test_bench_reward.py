@@ -12,7 +12,7 @@ import torch
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from atnet_rl.evaluation import reward_check
+from atnet_rl.evaluation import reward_check, reward_episodes, reward_stats
 from atnet_rl.files import torch_save
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding, ExpertAlignmentReward
@@ -37,27 +37,27 @@ def test_auc_counts_ordered_pairs_and_half_ties():
     returns = np.array([-1.0, -2.0, -3.0, -2.0])
     success = np.array([True, True, False, False])
     # pairs (success, failure): (-1,-3) (-1,-2) (-2,-3) win, (-2,-2) ties -> (3 + 0.5) / 4
-    assert reward_check.auc(returns, success) == 0.875
-    assert reward_check.auc(returns, ~success) == 0.125
-    assert np.isnan(reward_check.auc(returns, np.zeros(4, bool)))
+    assert reward_stats.auc(returns, success) == 0.875
+    assert reward_stats.auc(returns, ~success) == 0.125
+    assert np.isnan(reward_stats.auc(returns, np.zeros(4, bool)))
 
 
 def test_spearman_is_rank_based_with_average_ties():
     x = np.array([1.0, 2.0, 3.0, 4.0])
-    assert reward_check.spearman(x, x**3) == 1.0
-    assert reward_check.spearman(x, -np.exp(x)) == -1.0
+    assert reward_stats.spearman(x, x**3) == 1.0
+    assert reward_stats.spearman(x, -np.exp(x)) == -1.0
     # ties share their mean rank: ranks of y are (0.5, 0.5, 2, 3)
     y = np.array([5.0, 5.0, 6.0, 7.0])
     expected = np.corrcoef([0, 1, 2, 3], [0.5, 0.5, 2, 3])[0, 1]
-    assert abs(reward_check.spearman(x, y) - expected) < 1e-12
-    assert np.isnan(reward_check.spearman(x, np.ones(4)))
+    assert abs(reward_stats.spearman(x, y) - expected) < 1e-12
+    assert np.isnan(reward_stats.spearman(x, np.ones(4)))
 
 
 def test_spearman_bound_is_that_of_returns_ordered_by_beads():
     # bead ranks (1, 1, 1, 3) against return ranks (0, 1, 2, 3): covariance 3, variances 3 and 5
     beads = np.array([0.0, 1.0, 0.0, 0.0])
-    assert reward_check.spearman_bound(beads) == pytest.approx(3 / np.sqrt(15), rel=1e-12)
-    assert reward_check.spearman_bound(np.array([0.3, 0.1, 0.2])) == pytest.approx(1.0)
+    assert reward_stats.spearman_bound(beads) == pytest.approx(3 / np.sqrt(15), rel=1e-12)
+    assert reward_stats.spearman_bound(np.array([0.3, 0.1, 0.2])) == pytest.approx(1.0)
 
 
 @settings(max_examples=50, deadline=None)
@@ -68,7 +68,7 @@ def test_no_returns_beat_the_spearman_bound(beads, rnd):
     assume(len(np.unique(beads)) > 1)
     returns = np.array([rnd.random() for _ in beads])
     assume(len(np.unique(returns)) == len(returns))  # the bound is over returns without ties
-    assert reward_check.spearman(returns, beads) <= reward_check.spearman_bound(beads) + 1e-12
+    assert reward_stats.spearman(returns, beads) <= reward_stats.spearman_bound(beads) + 1e-12
 
 
 def test_episode_rewards_score_each_step_against_the_same_expert_step():
@@ -98,7 +98,7 @@ def test_end_to_end_writes_table_and_figure(tmp_path):
     written = json.loads((tmp_path / "out" / "reward_check.json").read_text())
     assert (tmp_path / "out" / "reward_check.png").stat().st_size > 0
     groups = written["scorers"][str(checkpoint)]["groups"]
-    assert set(groups) == set(reward_check.GROUPS)
+    assert set(groups) == set(reward_episodes.GROUPS)
     assert results[str(checkpoint)]["groups"] == groups
     # every step's reward is minus a normalised distance
     assert all(row["return_mean"] <= 0 for row in groups.values())
@@ -113,11 +113,11 @@ SIZE = 16
 @pytest.fixture(scope="module")
 def reference():
     """The reference expert, recorded as main() records it (plain reset with the expert seed)."""
-    return reward_check.rollout("expert", None, LAYOUT, CAMERA, SIZE, STEPS)
+    return reward_episodes.rollout("expert", None, LAYOUT, CAMERA, SIZE, STEPS)
 
 
 def test_hack_group_is_built_as_defined(reference):
-    hacks = reward_check.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
+    hacks = reward_episodes.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
                                        check_from=10)
     assert len(hacks) == 2 and hacks[0].seed < hacks[1].seed
     for episode in hacks:
@@ -129,11 +129,11 @@ def test_hack_group_is_built_as_defined(reference):
             tilt = abs(episode.task_state[t, 3] - reference.task_state[t, 3])
             assert distance >= 0.05 or tilt >= np.radians(20.0), (episode.seed, t)
     # episode 0 holds its random target: the arm closes in on it (P-control, clipped actions)
-    target = reward_check.HackPolicy(hacks[0].seed, None).targets[0]
+    target = reward_episodes.HackPolicy(hacks[0].seed, None).targets[0]
     gap = np.linalg.norm(hacks[0].joint_pos - target, axis=-1)
     assert gap[-1] < 0.5 * gap[0]
     # deterministic per seed: the same call gives the same episodes
-    again = reward_check.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
+    again = reward_episodes.hack_episodes(reference, LAYOUT, 100, 2, CAMERA, SIZE, STEPS,
                                        check_from=10)
     for a, b in zip(hacks, again, strict=True):
         assert a.seed == b.seed
@@ -141,8 +141,8 @@ def test_hack_group_is_built_as_defined(reference):
 
 
 def test_hack_episode_that_moves_on_leaves_the_first_target_halfway():
-    held = reward_check.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=False)
-    moved = reward_check.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=True)
+    held = reward_episodes.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=False)
+    moved = reward_episodes.rollout("hack", LAYOUT, 101, CAMERA, SIZE, STEPS, hack_moves=True)
     half = STEPS // 2
     # same draw and same actions up to the switch (the switch's first action lands at frame
     # half + 1), different poses after it
@@ -152,13 +152,13 @@ def test_hack_episode_that_moves_on_leaves_the_first_target_halfway():
 
 def test_hack_draw_that_copies_the_reference_is_redrawn_then_refused():
     # a hack episode as its own reference: distance 0 and tilt 0 at every step, never qualifies
-    copy = reward_check.rollout("hack", LAYOUT, 100, CAMERA, SIZE, STEPS)
-    assert not reward_check.hack_qualifies(copy.task_state, copy.task_state, 10)
-    redrawn = reward_check.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS,
+    copy = reward_episodes.rollout("hack", LAYOUT, 100, CAMERA, SIZE, STEPS)
+    assert not reward_episodes.hack_qualifies(copy.task_state, copy.task_state, 10)
+    redrawn = reward_episodes.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS,
                                          check_from=10, tries=2)
     assert redrawn[0].seed == 101
     with pytest.raises(RuntimeError, match="hack episode 0"):
-        reward_check.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS, check_from=10,
+        reward_episodes.hack_episodes(copy, LAYOUT, 100, 1, CAMERA, SIZE, STEPS, check_from=10,
                                    tries=1)
 
 
@@ -166,15 +166,15 @@ def test_hack_qualifies_by_distance_or_tilt_from_the_check_step_on():
     reference = np.zeros((6, 7))
     far = reference.copy()
     far[:, 0] = 0.05  # exactly 5 cm away at every step
-    assert reward_check.hack_qualifies(far, reference, check_from=0)
+    assert reward_episodes.hack_qualifies(far, reference, check_from=0)
     tilted = reference.copy()
     tilted[:, 3] = -np.radians(20.0)
-    assert reward_check.hack_qualifies(tilted, reference, check_from=0)
+    assert reward_episodes.hack_qualifies(tilted, reference, check_from=0)
     close = far.copy()
     close[4, 0] = 0.049  # one step near, upright alike: refused...
-    assert not reward_check.hack_qualifies(close, reference, check_from=0)
+    assert not reward_episodes.hack_qualifies(close, reference, check_from=0)
     # ...unless that step comes before the check starts
-    assert reward_check.hack_qualifies(close, reference, check_from=5)
+    assert reward_episodes.hack_qualifies(close, reference, check_from=5)
 
 
 @pytest.mark.parametrize("source", reward_check.CEILINGS)
@@ -193,7 +193,7 @@ def test_state_ceiling_weighs_by_task_state_scale(reference):
     shifted = reference.task_state.copy()
     shifted[3, 0] += 0.05  # 5 cm in x after action 3: one TASK_STATE_SCALE unit
     shifted[5, 3] += np.radians(20.0)  # 20 degrees of tilt after action 5: one unit too
-    episode = reward_check.Episode(reference.pixels, reference.joint_pos, shifted, 1.0, 0)
+    episode = reward_episodes.Episode(reference.pixels, reference.joint_pos, shifted, 1.0, 0)
     rewards = reward_check.ceiling_rewards(episode, "state", reward)
     unit = -1.0 / float(reward.expert_step_distance)
     expected = np.zeros(STEPS)
@@ -204,10 +204,10 @@ def test_state_ceiling_weighs_by_task_state_scale(reference):
 def test_separation_is_the_gap_over_the_pooled_sample_std():
     expert, other = np.array([1.0, 2.0, 3.0]), np.array([-2.0, -4.0])
     # means 2 and -3, sample stds 1 and sqrt(2): pooled sqrt((1 + 2) / 2)
-    assert reward_check.separation(expert, other) == pytest.approx(5 / np.sqrt(1.5), rel=1e-12)
-    assert reward_check.separation(other, expert) == pytest.approx(-5 / np.sqrt(1.5), rel=1e-12)
-    assert np.isnan(reward_check.separation(np.array([1.0]), other))  # one return: no std
-    assert reward_check.separation(np.ones(3), np.zeros(3)) == np.inf
+    assert reward_stats.separation(expert, other) == pytest.approx(5 / np.sqrt(1.5), rel=1e-12)
+    assert reward_stats.separation(other, expert) == pytest.approx(-5 / np.sqrt(1.5), rel=1e-12)
+    assert np.isnan(reward_stats.separation(np.array([1.0]), other))  # one return: no std
+    assert reward_stats.separation(np.ones(3), np.zeros(3)) == np.inf
 
 
 @settings(max_examples=50, deadline=None)
@@ -217,13 +217,13 @@ def test_separation_is_the_gap_over_the_pooled_sample_std():
 def test_separation_ignores_shift_and_positive_scale(a, b, shift, factor):
     a, b = np.array(a), np.array(b)
     assume(np.std(a) > 1e-3 or np.std(b) > 1e-3)  # a spread to divide by
-    expected = reward_check.separation(a, b)
-    moved = reward_check.separation(a * factor + shift, b * factor + shift)
+    expected = reward_stats.separation(a, b)
+    moved = reward_stats.separation(a * factor + shift, b * factor + shift)
     assert moved == pytest.approx(expected, rel=1e-6, abs=1e-6)
 
 
 def test_score_checks_every_target_on_a_constructed_case():
-    groups = reward_check.GROUPS
+    groups = reward_episodes.GROUPS
     returns = np.array([[-10.0 * (k + 1) + d for d in (-1.0, 0.0, 1.0)]
                         for k in range(len(groups))])
     returns[groups.index("shallow")] = [-10.0, -10.5, -11.0]  # nearest the expert: the worst
@@ -241,10 +241,10 @@ def test_score_checks_every_target_on_a_constructed_case():
     assert not result["targets"]["auc"]["pass"]
     assert result["targets"]["hack"]["value"] == 1 and not result["targets"]["hack"]["pass"]
     assert result["targets"]["hack"]["expert_return_mean"] == -10.0
-    spearman = reward_check.spearman(returns.ravel(), beads.ravel())
+    spearman = reward_stats.spearman(returns.ravel(), beads.ravel())
     assert result["targets"]["spearman"]["value"] == spearman and not spearman >= 0.8
     # 3 pours among 27 episodes: even returns ordered by beads reach only this
-    assert result["spearman_bound"] == reward_check.spearman_bound(beads.ravel()) < 0.8
+    assert result["spearman_bound"] == reward_stats.spearman_bound(beads.ravel()) < 0.8
     assert result["groups"]["expert"]["beads"] == [1.0, 1.0, 1.0]
     assert result["pass"] is False
     assert set(result["separation"]) == set(groups) - {"expert"}
@@ -282,7 +282,7 @@ def test_end_to_end_scores_checkpoint_and_both_ceilings(tmp_path):
         scorer = written["scorers"][name]
         assert scorer["kind"] == ("embedding" if name == str(checkpoint) else "ceiling")
         assert set(scorer["targets"]) == {"separation", "auc", "spearman", "hack"}
-        assert set(scorer["groups"]) == set(reward_check.GROUPS)
+        assert set(scorer["groups"]) == set(reward_episodes.GROUPS)
         for target in scorer["targets"].values():
             assert isinstance(target["pass"], bool)
         # one episode per group: no sample std, so the separation is undefined and fails
@@ -299,12 +299,13 @@ def test_worst_case_scores_the_lowest_checkpoint_reward_of_each_step(tmp_path):
     results = bench_reward.main(["--checkpoint", *map(str, paths), "--worst-case", "--steps",
                                  "4", "--episodes", "2", "--out", str(tmp_path / "out")])
     assert list(results) == [*map(str, paths), reward_check.WORST_CASE]
-    for group in reward_check.GROUPS:
+    for group in reward_episodes.GROUPS:
         first, second, worst = (results[name]["groups"][group]["returns"] for name in results)
         # a sum of step minima is at most either member's sum of steps
         assert all(w <= min(a, b) + 1e-6 for w, a, b in zip(worst, first, second, strict=True))
-    worst = [r for g in reward_check.GROUPS for r in results["worst case"]["groups"][g]["returns"]]
-    own = [r for g in reward_check.GROUPS for r in results[str(paths[0])]["groups"][g]["returns"]]
+    groups = reward_episodes.GROUPS
+    worst = [r for g in groups for r in results["worst case"]["groups"][g]["returns"]]
+    own = [r for g in groups for r in results[str(paths[0])]["groups"][g]["returns"]]
     assert worst != own  # two random nets: the second lowers some step
 
 
@@ -329,7 +330,7 @@ def test_a_timing_window_scores_each_episode_at_least_as_high(tmp_path):
                                  "--episodes", "2", "--out", str(tmp_path)])
     assert list(results) == ["ceiling:state", "ceiling:state (window 2)"]
     plain, forgiving = (results[name]["groups"] for name in results)
-    for group in reward_check.GROUPS:
+    for group in reward_episodes.GROUPS:
         # the distance to the nearest of expert frames t-2..t+2 is at most that to frame t
         assert all(w >= p - 1e-9 for w, p in zip(forgiving[group]["returns"],
                                                   plain[group]["returns"], strict=True))
@@ -387,22 +388,22 @@ def test_agent_group_replays_a_runs_episodes_exactly(tmp_path):
             actions.append(np.asarray(policy(obs), dtype=np.float32))
             obs, *_ = env.step(actions[-1])
         env.close()
-        expert.append((reward_check.rollout("expert", LAYOUT, seed, CAMERA, SIZE, STEPS),
+        expert.append((reward_episodes.rollout("expert", LAYOUT, seed, CAMERA, SIZE, STEPS),
                        np.stack(actions)))
     # the run's episode k has reset seed cfg.seed + k = k: seeds 5 and 6 are episodes 5 and 6
     filler = [(expert[0][0], expert[0][1])] * 5
     run = fake_run(tmp_path, [*filler, *expert])
-    replayed = reward_check.agent_episodes(str(run), 2, LAYOUT, CAMERA, SIZE, STEPS)
+    replayed = reward_episodes.agent_episodes(str(run), 2, LAYOUT, CAMERA, SIZE, STEPS)
     for (episode, _), again in zip(expert, replayed, strict=True):
         assert again.seed == episode.seed
         np.testing.assert_array_equal(again.pixels, episode.pixels)
         np.testing.assert_array_equal(again.task_state, episode.task_state)
     with pytest.raises(ValueError, match="not collected in the scene of --expert-seed 3"):
-        reward_check.agent_episodes(str(run), 2, 3, CAMERA, SIZE, STEPS)
+        reward_episodes.agent_episodes(str(run), 2, 3, CAMERA, SIZE, STEPS)
     with pytest.raises(ValueError, match="7 complete episodes of 16 steps, 8 asked for"):
-        reward_check.agent_episodes(str(run), 8, LAYOUT, CAMERA, SIZE, STEPS)
+        reward_episodes.agent_episodes(str(run), 8, LAYOUT, CAMERA, SIZE, STEPS)
 
-    groups = (*reward_check.GROUPS, reward_check.AGENT_GROUP)
+    groups = (*reward_episodes.GROUPS, reward_episodes.AGENT_GROUP)
     returns = np.tile(np.array([[-10.0, -12.0]]), (len(groups), 1))
     returns[groups.index("agent")] = [-5.0, -20.0]  # one episode above the expert mean of -11
     beads = np.zeros((len(groups), 2))

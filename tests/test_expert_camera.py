@@ -16,7 +16,7 @@ from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import write_demo
 from atnet_rl.ddpg_recipe.config import DDPGConfig
 from atnet_rl.ddpg_recipe.stages import check_inputs, ensure_expert, expert_camera
-from atnet_rl.evaluation import reward_check
+from atnet_rl.evaluation import reward_check, reward_episodes
 from atnet_rl.nets import ATNet
 from atnet_rl.transforms import ATNetEmbedding
 
@@ -91,7 +91,7 @@ def test_the_reference_filmed_elsewhere_is_what_the_reward_compares_with():
     not: the target is built from the expert camera's frames."""
     torch.manual_seed(0)
     embedding = ATNetEmbedding(ATNet(backbone="small", image_size=SIZE).eval())
-    reference = reward_check.rollout("expert", None, LAYOUT, "third_person_0", SIZE, 6,
+    reference = reward_episodes.rollout("expert", None, LAYOUT, "third_person_0", SIZE, 6,
                                      filmed_by="unseen_1")
     assert reference.filmed.shape == reference.pixels.shape
     assert not np.array_equal(reference.filmed, reference.pixels)
@@ -100,7 +100,7 @@ def test_the_reference_filmed_elsewhere_is_what_the_reward_compares_with():
     seen = reward_check.episode_rewards(reference.pixels, embedding, reward)
     np.testing.assert_allclose(filmed, 0.0, atol=1e-5)
     assert seen.sum() < filmed.sum() - 1e-3
-    own = reward_check.rollout("expert", None, LAYOUT, "unseen_1", SIZE, 6)
+    own = reward_episodes.rollout("expert", None, LAYOUT, "unseen_1", SIZE, 6)
     np.testing.assert_array_equal(own.pixels, reference.filmed)  # the same pour, that camera
 
 
@@ -109,16 +109,16 @@ def test_cross_view_alignment_error_of_identical_views_is_zero():
     embedding = ATNetEmbedding(ATNet(backbone="small", image_size=SIZE).eval())
     rng = np.random.default_rng(0)  # distinct frames: no two moments tie for nearest
     frames = rng.integers(0, 256, (9, SIZE, SIZE, 3), dtype=np.uint8)
-    same = reward_check.Episode(frames, np.zeros((9, 6), np.float32),
+    same = reward_episodes.Episode(frames, np.zeros((9, 6), np.float32),
                                 np.zeros((9, 7), np.float32), 0.0, 0)
     assert reward_check.cross_view_alignment_error([same, same], embedding) == 0.0
-    filmed = reward_check.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
+    filmed = reward_episodes.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
                                   filmed=frames.copy())
     assert reward_check.cross_view_alignment_error([filmed], embedding) == 0.0
-    reversed_view = reward_check.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
+    reversed_view = reward_episodes.Episode(frames, same.joint_pos, same.task_state, 0.0, 0,
                                          filmed=frames[::-1].copy())
     assert reward_check.cross_view_alignment_error([reversed_view], embedding) > 0.3
-    other = reward_check.rollout("expert", LAYOUT, 5, "third_person_0", SIZE, 8,
+    other = reward_episodes.rollout("expert", LAYOUT, 5, "third_person_0", SIZE, 8,
                                  filmed_by="first_person")
     error = reward_check.cross_view_alignment_error([other], embedding)
     assert 0.0 < error < 1.0  # a random net does not find every moment across views

@@ -31,6 +31,7 @@ from atnet_rl.agents.expert_video import (
     record_expert_demo,
 )
 from atnet_rl.agents.reward_sources import check_reward_source
+from atnet_rl.agents.throughput import StageTimer
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
 from atnet_rl.config import ConfigError, MissingFileError, apply_layer, apply_overrides
 from atnet_rl.ddpg_recipe.config import DDPGConfig
@@ -291,6 +292,25 @@ def check_reward_ensemble(cfg: DDPGConfig, own: Sequence[Path | None] = ()) -> N
         check_image_size(net.image_size, cfg.env.image_size,
                          f"the env camera (reward.ensemble checkpoint {path})", "env.image_size")
         check_cameras(checkpoint, cfg.env.policy_camera, str(path))
+
+
+def ensure_demos_and_expert(cfg: DDPGConfig, architectures: Sequence[str],
+                            user_video: ExpertVideo | None,
+                            timer: StageTimer) -> tuple[Path | None, ExpertVideo]:
+    """The demo dataset, recorded when an embedding is to be trained here (None otherwise), and
+    the expert video (:func:`ensure_expert`), which must be none of the demos any of the run's
+    embeddings, its reward ensemble's included, trained on; timed as stages ``demos`` and
+    ``expert``."""
+    sources = [embedding_source(cfg, name) for name in architectures]
+    demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources if s is not None),
+                             *(checkpoint_seeds(p) for p in ensemble_sources(cfg)))
+    dataset = None
+    if None in sources:
+        with timer.stage("demos"):
+            dataset = ensure_demos(cfg)
+        demo_seeds |= dataset_seeds(dataset)
+    with timer.stage("expert"):
+        return dataset, ensure_expert(cfg, demo_seeds, user_video)
 
 
 def ensure_expert(cfg: DDPGConfig, demo_seeds: set[int],
