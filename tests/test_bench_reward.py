@@ -346,7 +346,8 @@ def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
 
     from atnet_rl.agents import save_training_state
     from atnet_rl.config import load_config
-    from atnet_rl.replay import make_replay_buffer, save_buffer
+    from atnet_rl.replay import make_replay_buffer
+    from atnet_rl.replay_files import save_buffer
 
     run = tmp_path / "run"
     run.mkdir()

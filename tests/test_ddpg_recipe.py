@@ -57,7 +57,8 @@ from atnet_rl.embedding_trainer import load_embedding_config
 from atnet_rl.files import torch_save
 from atnet_rl.nets import TCN, ATNet, ImageSizeError, load_embedding_net
 from atnet_rl.nets.checkpoint import read_checkpoint
-from atnet_rl.replay import UnsafeDataError, load_buffer, make_replay_buffer
+from atnet_rl.replay import make_replay_buffer
+from atnet_rl.replay_files import UnsafeDataError, load_buffer
 from envs.cameras import SEEN_CAMERAS
 from envs.recording import camera_specs, replay_rollout
 from envs.scene import EARLIER_RENDERING, rendering

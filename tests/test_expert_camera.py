@@ -42,8 +42,9 @@ def test_the_expert_is_filmed_from_the_named_camera(tmp_path):
 
 
 def test_an_unknown_expert_camera_lists_the_valid_ones(tmp_path):
-    with pytest.raises(ConfigError, match=r"expert.camera='third_person_99'.*'first_person', "
-                                          r"'third_person_0'.*'unseen_0'"):
+    with pytest.raises(ConfigError, match=r"expert.camera must be one of \['first_person', "
+                                          r"'third_person_0'.*'unseen_0'.*\] or null, got "
+                                          r"'third_person_99'"):
         check_inputs(config(tmp_path, "expert.camera=third_person_99"), ["atnet"])
 
 

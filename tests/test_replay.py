@@ -18,14 +18,8 @@ from torchrl.data.replay_buffers import PrioritizedSampler
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from atnet_rl.replay import (
-    PrioritizedCombinedSampler,
-    UnsafeDataError,
-    check_data_dir,
-    load_buffer,
-    make_replay_buffer,
-    save_buffer,
-)
+from atnet_rl.replay import PrioritizedCombinedSampler, make_replay_buffer
+from atnet_rl.replay_files import UnsafeDataError, check_data_dir, load_buffer, save_buffer
 
 OBS, ACT = 4, 2
 

@@ -20,7 +20,8 @@ from atnet_rl.agents import Progress, TrainingCheckpoint, load_training_state
 from atnet_rl.files import torch_save
 from atnet_rl.nets import ATNet, read_checkpoint
 from atnet_rl.nets.checkpoint import CheckpointError
-from atnet_rl.replay import UnsafeDataError, make_replay_buffer
+from atnet_rl.replay import make_replay_buffer
+from atnet_rl.replay_files import UnsafeDataError
 
 
 def filled_buffer(rows: int = 64):

@@ -34,7 +34,7 @@ from atnet_rl.agents.training_state import load_training_state, save_training_st
 from atnet_rl.config import ConfigError
 from atnet_rl.files import fsync_path, remove_temp_files
 from atnet_rl.nets.checkpoint import CheckpointError
-from atnet_rl.replay import check_data_dir, load_buffer, save_buffer
+from atnet_rl.replay_files import check_data_dir, load_buffer, save_buffer
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 LOSS_KINDS = ("ddpg", "td3")
@@ -365,7 +365,7 @@ class TrainingCheckpoint:
 
     def buffer_dir(self, state: Mapping[str, Any]) -> Path:
         """The replay buffer directory ``state`` (:meth:`peek`) names, once checked to lie in
-        ``run_dir`` and to hold only data (:func:`atnet_rl.replay.check_data_dir`)."""
+        ``run_dir`` and to hold only data (:func:`atnet_rl.replay_files.check_data_dir`)."""
         name = state.get("replay_buffer")
         if not isinstance(name, str):
             raise CheckpointError(f"{self.path} names no replay buffer directory "

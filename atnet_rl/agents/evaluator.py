@@ -7,11 +7,13 @@ kept actor (:class:`BestActor`) and records the evaluation in the run's
 :class:`~atnet_rl.agents.ddpg.Progress`. Both ways give the same numbers; the background one
 hands each result back at the next evaluation point (or at :meth:`Evaluator.finish`).
 
-Why not TorchRL's :class:`torchrl.collectors.Evaluator`: it evaluates one policy per call and
-keeps no result across a checkpoint, while a run here scores every member on the same seeded
-start poses, keeps the best weights of any member, and must resume an evaluation that was under
-way when it was killed (:meth:`Evaluator.state_dict` holds it) to end with the numbers of an
-uninterrupted run.
+Why not TorchRL 0.14's :class:`torchrl.collectors.Evaluator`: it collects its episodes with a
+``Collector`` from wherever the eval env's episodes stand, with no seed per evaluation, while
+every evaluation here replays the same seeded start poses (so that evaluations compare); it
+runs one set of weights per request, where each evaluation here scores every population
+member; and its ``state_dict`` refuses to be taken while an evaluation is pending, where a
+checkpoint here must hold the evaluation under way (:meth:`Evaluator.state_dict`) for a killed
+run to resume to the numbers of an uninterrupted one.
 
 Examples:
     >>> import torch

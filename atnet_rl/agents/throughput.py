@@ -23,6 +23,12 @@ from collections.abc import Iterator
 class StageTimer:
     """Accumulates wall time per named stage (re-entering a stage adds to it).
 
+    Why not TorchRL's ``torchrl._utils.timeit``: it keeps one registry per process (a class
+    attribute, shared by the pipeline's stages and by both runs of ``compare=true``), has no
+    ``load_state_dict`` for a resumed run to go on from its checkpoint's seconds, and no way to
+    add seconds measured elsewhere (the worker processes' ``collect_worker`` and
+    ``eval_worker``).
+
     Examples:
         >>> timer = StageTimer()
         >>> timer.add("physics", 1.5); timer.add("physics", 0.5)

@@ -5,9 +5,7 @@
 # 20000 frames. What each measured, and on which machine: docs/results.md.
 
 seed: 0                     # seeds torch, numpy, the envs, the collector and the embedding trainer
-num_threads: 1              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default.
-                            # 1: the small MLP updates gain nothing from more threads, and more threads
-                            # than free cores slow every update down (docs/results.md)
+num_threads: 1              # torch intra-op threads (DDPG and the embedding trainer); 0: torch's default
 compare: false              # true: also run the same job with the TCN embedding; one figure for both
 
 run:
@@ -47,13 +45,13 @@ demos:
     test: 0                 # not needed by this recipe (recipes/evaluate_embedding.py uses them)
     test_unseen: 0          # idem, unseen cameras
     train_play: 24          # play demos (random and perturbed-expert motions, half each) added to train:
-                            # poses an agent visits, embedded by what they look like (docs/results.md)
+                            # poses an agent visits, embedded by what they look like
   workers: 2                # processes recording demos
 
 embedding:
   architecture: atnet       # atnet (AT-Net) or tcn (multi-view TCN baseline)
   train: false              # false: an architecture with a shipped checkpoint (atnet_rl.assets: AT-Net,
-                            # trained on these demos plus 48 agent demos; docs/results.md says how) starts
+                            # trained on these demos plus 48 agent demos) starts
                             # from it; true: train one here from the demos below (no agent demos). An
                             # architecture that ships none is trained here.
   checkpoints:              # your own embedding checkpoints; null: the shipped one or one trained here
@@ -97,8 +95,7 @@ reward:
                             # the shipped embedding's alone (not with compare=true), none
                             # otherwise; []: none, the paper's reward. Every backend: a multi_sync / ray
                             # collector process embeds with its own copy of each member
-  scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)|| (a factor, no unit); 0.1 keeps the
-                            # critic's targets O(100) (docs/results.md: what 1.0 did)
+  scale: 0.1                # R_t = -scale * ||E_env(t) - E_expert(t)|| (a factor, no unit)
   window: 0                 # forgive +-window steps of timing error (0: the paper's rule)
   normalize: true           # divide by the expert's mean step distance: a constant factor (same optimum
                             # as the paper's reward) that brings rewards to O(1) whatever the embedding's scale
