@@ -123,7 +123,7 @@ class TimeContrastiveSampler:
 
     def is_successful(self, index: int) -> bool:
         """Whether sequence ``index`` counts as successful: its meta's ``"success"``. Read per
-        batch, since a pool that grows (the refresh's) has new outcomes; only with
+        batch, since a pool that grows has new outcomes; only with
         ``align_successes``, since other pools need no meta."""
         return bool(self.dataset.meta(index).get("success", False))
 
