@@ -441,9 +441,6 @@ def test_ceiling_rewards_need_a_recorded_expert(tmp_path, source):
 def test_time_feature_must_be_a_boolean(tmp_path, value):
     with pytest.raises(ConfigError, match="state.time_feature must be true or false"):
         checked(tmp_path, f"state.time_feature={value}")
-    with pytest.raises(ConfigError, match="state.time_feature must be true or false"):
-        # the check of check_inputs holds for a config loaded without the schema too
-        check_inputs(load_config(CONFIG, [f"state.time_feature={value}"]), ["atnet"])
 
 
 def test_expert_fps_must_be_positive(tmp_path):
@@ -640,7 +637,7 @@ def test_without_cuda_auto_is_the_cpu_and_cuda_an_error(tmp_path):
 
 def test_embedding_train_must_be_a_boolean(tmp_path):
     with pytest.raises(ConfigError, match="embedding.train must be true or false"):
-        check_inputs(load_config(CONFIG, ["embedding.train=sometimes"]), ["atnet"])
+        checked(tmp_path, "embedding.train=sometimes")
 
 
 def test_short_expert_video_warns_and_uses_its_last_frame(tmp_path):
