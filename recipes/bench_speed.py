@@ -49,17 +49,17 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from atnet_rl.agents import evaluate_policy  # noqa: E402
-from atnet_rl.agents.ddpg_config import DDPGConfig  # noqa: E402
-from atnet_rl.agents.factories import make_agent, make_envs  # noqa: E402
-from atnet_rl.agents.stages import (  # noqa: E402
+from atnet_rl.assets import shipped_checkpoint, shipped_ensemble  # noqa: E402
+from atnet_rl.config import load_config  # noqa: E402
+from atnet_rl.ddpg_recipe.config import DDPGConfig  # noqa: E402
+from atnet_rl.ddpg_recipe.factories import make_agent, make_envs  # noqa: E402
+from atnet_rl.ddpg_recipe.stages import (  # noqa: E402
     check_inputs,
     checkpoint_seeds,
     embedding_source,
     ensemble_sources,
     ensure_expert,
 )
-from atnet_rl.assets import shipped_checkpoint, shipped_ensemble  # noqa: E402
-from atnet_rl.config import load_config  # noqa: E402
 from atnet_rl.nets import load_embedding_net  # noqa: E402
 from atnet_rl.transforms import ATNetEmbedding, FusedEmbedding  # noqa: E402
 

@@ -3,7 +3,6 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from atnet_rl.agents.ddpg_config import DDPGConfig
 from atnet_rl.config import (
     ConfigError,
     leaf_keys,
@@ -12,8 +11,9 @@ from atnet_rl.config import (
     save_config,
     schema_keys,
 )
-from atnet_rl.train import load_embedding_config
-from atnet_rl.train_config import JOB_SCHEMAS, CompareJobConfig, EmbeddingTrainConfig
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.embedding_trainer import load_embedding_config
+from atnet_rl.embedding_trainer_config import JOB_SCHEMAS, CompareJobConfig, EmbeddingTrainConfig
 
 YAML = """
 seed: 0
@@ -173,7 +173,7 @@ def test_embedding_schema_types_the_values_on_load():
     ("state.time_feature=1", r"state.time_feature must be true or false, got 1"),
     ("state.time_feature=null", r"state.time_feature must be true or false, got null"),
     ("run.name=null", r"run.name must be a string, got null"),
-    ("env.layout=true", r"env.layout must be a string, got True"),
+    ("env.layout=true", r"env.layout must be one of \[.expert., .random.\], got True"),
     ("expert.fps=fast", r"expert.fps must be a number or null, got 'fast'"),
     ("network.hidden_sizes=[16,x]", r"hidden_sizes must be a list of ints, got \[16, 'x'\]"),
     ("network.hidden_sizes=16", r"network.hidden_sizes must be a list of ints, got 16"),

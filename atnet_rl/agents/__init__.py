@@ -1,16 +1,15 @@
 """The pieces of an imitation agent on the pour world that the DDPG recipe composes.
 
+- :mod:`~atnet_rl.agents.keys`: the tensordict entries of the env, the state and the buffer.
 - :mod:`~atnet_rl.agents.imitation_env`: the pour world wrapped for TorchRL with the embedding
   state, the time feature and the expert-alignment reward (:func:`make_pour_env`).
 - :mod:`~atnet_rl.agents.reward_sources`: what the reward compares (embedding, joints, task
   state) and the expert's trajectory of it.
-- :mod:`~atnet_rl.agents.refresh`: the reward's embedding trained on the agent's rollouts during
-  RL, the expert re-embedded and the buffer's rewards recomputed (beyond the paper).
-- :mod:`~atnet_rl.agents.selection`: the evaluation's return seen from other cameras, which
-  actor the recipe keeps (``eval.select_cameras``, beyond the paper).
 - :mod:`~atnet_rl.agents.actor_critic`: DDPG's actor, critic and exploration noise.
-- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the best actor and
-  the checkpoint.
+- :mod:`~atnet_rl.agents.ddpg`: the learner (DDPGLoss, Adam, SoftUpdate), the run's counters
+  and the checkpoint.
+- :mod:`~atnet_rl.agents.evaluator`: the evaluations during training (in this process or the
+  background) and the final one, and the actor the run keeps.
 - :mod:`~atnet_rl.agents.population`: several actor-critic pairs that take turns collecting and
   all learn from one replay buffer (``population.size``, beyond the paper).
 - :mod:`~atnet_rl.agents.collectors`: the collector of each ``collector.backend`` (one process,
@@ -24,8 +23,9 @@
 - :mod:`~atnet_rl.agents.worker`: the spawned process those two run in.
 - :mod:`~atnet_rl.agents.training_state`: the agent's atomic checkpoint file.
 - :mod:`~atnet_rl.agents.throughput`: stage timers.
-- :mod:`~atnet_rl.agents.stages`, :mod:`~atnet_rl.agents.report`: the recipe's stages before
-  learning (input checks, demos, expert, embedding) and its outputs (eval.json, figures, report).
+- :mod:`~atnet_rl.agents.embedding_checks`: whether an embedding checkpoint fits the env.
+
+The recipe's own parts (config, factories, stages, report) are :mod:`atnet_rl.ddpg_recipe`.
 """
 
 from atnet_rl.agents.actor_critic import make_actor, make_critic, make_exploration_policy
@@ -38,13 +38,14 @@ from atnet_rl.agents.collectors import (
     make_collector,
 )
 from atnet_rl.agents.ddpg import (
-    BestActor,
     Learner,
     Progress,
     TrainingCheckpoint,
+    buffer_rows,
     forced_per_update,
     strip_for_buffer,
 )
+from atnet_rl.agents.evaluator import BestActor, Evaluator
 from atnet_rl.agents.expert_video import (
     ExpertVideo,
     ExpertVideoError,
@@ -54,15 +55,13 @@ from atnet_rl.agents.expert_video import (
     record_expert_demo,
 )
 from atnet_rl.agents.imitation_env import (
-    EMBEDDING_KEY,
-    NOT_FOR_BUFFER,
-    ExtraViews,
     SeededEpisodes,
     make_base_env,
     make_pour_env,
     make_worker_env,
     state_keys,
 )
+from atnet_rl.agents.keys import EMBEDDING_KEY, NOT_FOR_BUFFER
 from atnet_rl.agents.policy_evaluation import (
     EvaluationResult,
     evaluate_policy,
@@ -76,7 +75,6 @@ from atnet_rl.agents.reward_sources import (
     alignment_target,
     check_reward_source,
 )
-from atnet_rl.agents.selection import ViewReturn, selection_score
 from atnet_rl.agents.throughput import StageTimer, format_seconds
 from atnet_rl.agents.training_state import load_training_state, save_training_state
 
@@ -88,9 +86,9 @@ __all__ = [
     "AlignmentTarget",
     "BestActor",
     "EvaluationResult",
+    "Evaluator",
     "ExpertVideo",
     "ExpertVideoError",
-    "ExtraViews",
     "Learner",
     "PipelinedCollector",
     "Population",
@@ -100,8 +98,8 @@ __all__ = [
     "ShortExpertVideoWarning",
     "StageTimer",
     "TrainingCheckpoint",
-    "ViewReturn",
     "alignment_target",
+    "buffer_rows",
     "check_address_answers",
     "check_backend",
     "check_reward_source",
@@ -121,7 +119,6 @@ __all__ = [
     "read_video_frames",
     "record_expert_demo",
     "save_training_state",
-    "selection_score",
     "state_keys",
     "strip_for_buffer",
     "write_side_by_side_video",

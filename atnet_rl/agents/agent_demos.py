@@ -34,8 +34,8 @@ from tqdm import tqdm
 from atnet_rl.agents.ddpg import TrainingCheckpoint
 from atnet_rl.agents.expert_video import expert_scene_seed
 from atnet_rl.transforms import TimeFeature
-from envs.cameras import SEEN_CAMERAS
-from envs.recording import demo_cameras, replay_rollout
+from envs.cameras import SEEN_CAMERAS, demo_cameras
+from envs.recording import replay_rollout
 
 AGENT_DEMO_PREFIX = "agent"
 JOINT_TOLERANCE = 1e-4  # rad: a replay that leaves the buffer's joint angles by more is refused
@@ -187,7 +187,7 @@ def record_agent_demos(
     ``collector.init_random_frames`` left out): ``count`` spread evenly over it, or ``pours`` and
     ``near_pours`` by the fraction of beads they put in the target (a pour: at least the run's
     ``eval.success_threshold``). Demo ``i`` is seen by the first-person camera and
-    ``third_person_views`` seen third-person cameras (``envs.recording.demo_cameras``: the first
+    ``third_person_views`` seen third-person cameras (``envs.cameras.demo_cameras``: the first
     ``i`` round-robin, like the dataset's play demos, the others drawn), so that a multi-view
     embedding learns the agent's states across views too. meta.json holds
     ``play`` (true), ``play_kind`` (``"agent"``), ``agent_run``, ``agent_episode``, and the keys

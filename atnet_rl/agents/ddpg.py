@@ -14,7 +14,6 @@ the counters, the episode history and torch's RNG.
 
 from __future__ import annotations
 
-import copy
 import math
 import shutil
 from collections.abc import Mapping, Sequence
@@ -25,13 +24,17 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch.optim.lr_scheduler import LambdaLR
 from torchrl.data import TensorDictReplayBuffer, TensorSpec
+from torchrl.data.postprocs import MultiStep
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
+from atnet_rl.agents.keys import NOT_FOR_BUFFER
 from atnet_rl.agents.training_state import load_training_state, save_training_state
+from atnet_rl.config import ConfigError
 from atnet_rl.files import fsync_path, remove_temp_files
 from atnet_rl.nets.checkpoint import CheckpointError
-from atnet_rl.replay import check_data_dir, load_buffer, save_buffer
+from atnet_rl.replay_files import check_data_dir, load_buffer, save_buffer
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 LOSS_KINDS = ("ddpg", "td3")
@@ -123,6 +126,9 @@ class Learner:
             critic_params.flatten_keys().values(), lr=self.lr_critic,
             weight_decay=self.weight_decay, foreach=True,
         )
+        # stepped once per update, so that a scheduler's epoch is the learner's update count
+        self.schedulers = [LambdaLR(optim, self.lr_factor_at)
+                           for optim in (self.optim_actor, self.optim_critic)]
 
     def _losses(self, batch: TensorDictBase, actor_step: bool) -> tuple[torch.Tensor, ...]:
         if self.kind == "ddpg":
@@ -156,20 +162,21 @@ class Learner:
             torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
         optimizer.step()
 
-    def lr_factor(self) -> float:
-        """The learning rates' current fraction of their start values."""
-        progress = min(self.updates / max(self.total_updates, 1), 1.0)
+    def lr_factor_at(self, updates: int) -> float:
+        """The learning rates' fraction of their start values after ``updates`` updates."""
+        progress = min(updates / max(self.total_updates, 1), 1.0)
         cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
         return self.lr_decay_to + (1.0 - self.lr_decay_to) * cosine
 
+    def lr_factor(self) -> float:
+        """The learning rates' current fraction of their start values."""
+        return self.lr_factor_at(self.updates)
+
     def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
-        """``count`` updates on batches of ``buffer``; returns the mean losses."""
+        """``count`` updates on batches of ``buffer``, all at the rates of the update count
+        before them; returns the mean losses."""
         value_total = actor_total = 0.0
         factor = self.lr_factor()
-        pairs = ((self.optim_actor, self.lr_actor), (self.optim_critic, self.lr_critic))
-        for optimizer, lr in pairs:
-            for group in optimizer.param_groups:
-                group["lr"] = lr * factor
         for k in range(count):
             batch = self.end_at_horizon(buffer.sample())
             actor_step = (self.updates + k) % self.policy_delay == 0
@@ -179,6 +186,9 @@ class Learner:
             value_total += value_loss.item()
             actor_total += actor_loss.item()
         self.updates += count
+        for scheduler in self.schedulers:
+            for _ in range(count):
+                scheduler.step()
         count = max(count, 1)
         return {"loss_value": value_total / count, "loss_actor": actor_total / count,
                 "updates": self.updates, "lr_factor": factor}
@@ -192,42 +202,13 @@ class Learner:
         self.optim_actor.load_state_dict(state["optim_actor"])
         self.optim_critic.load_state_dict(state["optim_critic"])
         self.updates = int(state["updates"])
-
-
-@dataclass
-class BestActor:
-    """The actor weights with the highest evaluation score so far (``None`` before any): the
-    recipe offers each evaluation's ``selection_score``, its mean return unless
-    ``eval.select_cameras`` adds other views (:mod:`atnet_rl.agents.selection`).
-
-    ``reward_version``: the refresh count of the reward its score was measured with (the
-    recipe scores it again after a refresh changed the reward)."""
-
-    score: float = -math.inf
-    frames: int = 0
-    weights: dict[str, torch.Tensor] | None = None
-    reward_version: int = 0
-    member: int = 0
-
-    def offer(self, weights: Mapping[str, torch.Tensor], score: float, frames: int,
-              member: int = 0) -> bool:
-        """Keeps a copy of the actor ``weights`` (a state dict; population ``member``'s at
-        ``frames``) if ``score`` beats the best; returns whether it did."""
-        if score <= self.score:
-            return False
-        self.score, self.frames, self.member = float(score), int(frames), int(member)
-        self.weights = copy.deepcopy(dict(weights))
-        return True
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"score": self.score, "frames": self.frames, "weights": self.weights,
-                "reward_version": self.reward_version, "member": self.member}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.score, self.frames = float(state["score"]), int(state["frames"])
-        self.weights = state["weights"]
-        self.reward_version = int(state.get("reward_version", 0))
-        self.member = int(state.get("member", 0))
+        # The rates as the scheduler would set them now: a checkpoint of another schedule length
+        # (total_updates), or written before the rates were set after each call, holds others.
+        for scheduler in self.schedulers:
+            scheduler.last_epoch = self.updates
+            for group, base in zip(scheduler.optimizer.param_groups, scheduler.base_lrs,
+                                   strict=True):
+                group["lr"] = base * self.lr_factor()
 
 
 @dataclass
@@ -262,13 +243,11 @@ class Progress:
         """Keeps an evaluation made at ``frames`` (``None``: the current frame count; one run in
         the background is kept when its result arrives, later): ``members`` holds each population
         member's :meth:`EvaluationResult.summary` (one for a plain run), and the row holds
-        ``member``'s numbers, each other camera's mean return as ``mean_return_<camera>``.
-        With several members the row also names ``member`` and holds every member's numbers as
-        ``member<k>_<key>``. Returns the row's numbers as ``eval_*`` metrics and ``eval_frames``."""
+        ``member``'s numbers. With several members the row also names ``member`` and holds
+        every member's numbers as ``member<k>_<key>``. Returns the row's numbers as ``eval_*``
+        metrics and ``eval_frames``."""
         summary = members[member]
         row = {key: summary[key] for key in EVALUATION_KEYS}
-        row.update({f"mean_return_{name}": value
-                    for name, value in summary.get("mean_view_returns", {}).items()})
         if len(members) > 1:
             row["member"] = member
             row.update({f"member{k}_{key}": each[key]
@@ -344,9 +323,49 @@ class TrainingCheckpoint:
         """The stored state, restoring nothing."""
         return load_training_state(self.path)
 
+    def resumable(self, population_size: int, background: bool,
+                  embedding_digest: str | None = None) -> dict[str, Any] | None:
+        """The stored state, once checked to be one a run can continue: a readable checkpoint
+        naming a buffer of data inside ``run_dir``, of a population of ``population_size``, an
+        evaluation under way only where one can run (``background``), and, given, trained with
+        the embedding (and reward ensemble) whose files hash to ``embedding_digest``; None for
+        a new run. Reads only.
+
+        Raises:
+            ConfigError: the run's config cannot continue this checkpoint (the message names
+                the key); :class:`~atnet_rl.nets.checkpoint.CheckpointError`: it is unreadable.
+        """
+        if not self.exists():
+            return None
+        stored = self.peek()
+        self.buffer_dir(stored)
+        stored_size = 1 + sum(key.startswith("learner_") for key in stored)
+        if stored_size != population_size:
+            raise ConfigError(f"{self.path} holds a population of {stored_size}, the config "
+                              f"asks for population.size={population_size}: use another "
+                              "run.name")
+        if stored.get("pending_evaluation") is not None and not background:
+            raise ConfigError(f"{self.path} holds an evaluation that was running in the "
+                              "background: resume with eval.background=true")
+        if embedding_digest is not None \
+                and stored.get("embedding_digest", embedding_digest) != embedding_digest:
+            raise ConfigError(f"{self.path} was trained with another embedding (or reward "
+                              "ensemble) than this run's (its states and rewards would not "
+                              "match): use another run.name")
+        return stored
+
+    def start(self, population_size: int, background: bool,
+              embedding_digest: str | None = None) -> dict[str, Any] | None:
+        """:meth:`resumable`, then the run directory made (only now: a refused resume leaves it
+        as it was) and cleaned (:meth:`clean`)."""
+        stored = self.resumable(population_size, background, embedding_digest)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.clean()
+        return stored
+
     def buffer_dir(self, state: Mapping[str, Any]) -> Path:
         """The replay buffer directory ``state`` (:meth:`peek`) names, once checked to lie in
-        ``run_dir`` and to hold only data (:func:`atnet_rl.replay.check_data_dir`)."""
+        ``run_dir`` and to hold only data (:func:`atnet_rl.replay_files.check_data_dir`)."""
         name = state.get("replay_buffer")
         if not isinstance(name, str):
             raise CheckpointError(f"{self.path} names no replay buffer directory "
@@ -370,3 +389,12 @@ class TrainingCheckpoint:
 def strip_for_buffer(data: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
     """The collector batch flattened, without the per-step entries the buffer does not need."""
     return data.reshape(-1).exclude(*keys, *[("next", key) for key in keys])
+
+
+def buffer_rows(data: TensorDictBase, nstep: MultiStep | None) -> TensorDictBase:
+    """What the replay buffer keeps of collector batch ``data``: with ``nstep`` (TorchRL's
+    ``MultiStep``) its n-step targets, which no batch cuts short since batches end at episode
+    ends, then flattened without :data:`~atnet_rl.agents.keys.NOT_FOR_BUFFER`."""
+    if nstep is not None:  # MultiStep wants a time dimension last, and changes its input
+        data = nstep(data.clone() if data.ndim > 1 else data.unsqueeze(0))
+    return strip_for_buffer(data, NOT_FOR_BUFFER)

@@ -14,9 +14,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 
 from atnet_rl.agents.collectors import check_backend
+from atnet_rl.agents.embedding_checks import (
+    EmbeddingMismatchError,
+    check_cameras,
+    check_embedding,
+)
 from atnet_rl.agents.expert_video import (
     ExpertVideo,
     ExpertVideoError,
@@ -25,22 +30,22 @@ from atnet_rl.agents.expert_video import (
     load_expert_video,
     record_expert_demo,
 )
-from atnet_rl.agents.factories import make_cluster
-from atnet_rl.agents.refresh import check_refresh_every
 from atnet_rl.agents.reward_sources import check_reward_source
+from atnet_rl.agents.throughput import StageTimer
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, InputError, MissingFileError
+from atnet_rl.config import ConfigError, MissingFileError, apply_layer, apply_overrides
+from atnet_rl.ddpg_recipe.config import DDPGConfig
+from atnet_rl.ddpg_recipe.factories import make_cluster
 from atnet_rl.distributed import resolve_device
+from atnet_rl.embedding_trainer import load_embedding_config, train_embedding
+from atnet_rl.embedding_trainer_config import EmbeddingTrainConfig
 from atnet_rl.nets import (
-    EmbeddingNet,
     ImageSizeError,
-    architecture_class,
     check_image_size,
     load_embedding_net,
 )
 from atnet_rl.nets.checkpoint import read_checkpoint
 
-ARCHITECTURES = ("atnet", "tcn")  # the config's names (atnet_rl.nets.architecture_class)
 # Integer keys and the least value each can take; a zero or negative count or interval would
 # divide by zero, loop without end or report an untrained agent after the whole budget.
 LEAST_INTS = {
@@ -56,46 +61,17 @@ POSITIVE_FLOATS = ("reward.scale", "optim.lr_actor", "optim.lr_critic", "optim.u
                    "eval.video_fps", "collector.ray.sync_timeout_s")
 SEED_KEYS = ("seed", "expert.seed")
 SEED_END = 2**32  # numpy's seeds are 0 <= seed < 2**32
-LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
-class EmbeddingMismatchError(InputError):
-    """The embedding checkpoint holds another architecture than the one asked for, or was trained
-    on other cameras than the env's."""
-
-
-def check_embedding(net: EmbeddingNet, architecture: str, image_size: int, source: str) -> None:
-    """Raises unless ``net`` is ``architecture`` (:class:`EmbeddingMismatchError`) built for the
-    env camera's ``image_size`` (:class:`atnet_rl.nets.ImageSizeError`)."""
-    expected = architecture_class(architecture).architecture
-    if net.architecture != expected:
-        raise EmbeddingMismatchError(
-            f"{source} holds a {net.architecture} embedding, expected {expected} "
-            f"(embedding.architecture={architecture})"
-        )
-    check_image_size(net.image_size, image_size, f"the env camera (checkpoint {source})",
-                     "env.image_size")
-
-
-def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo | None:
-    """Every user input that can be wrong, checked before demos, training or anything else.
+def check_inputs(cfg: DDPGConfig, architectures: Sequence[str]) -> ExpertVideo | None:
+    """Every user input that can be wrong, checked before demos, training or anything else
+    (the types and the choice keys' values were checked as the config loaded: ``DDPGConfig``).
 
     Returns:
         The user's expert video when ``expert.video`` is set (read and checked), else None.
     """
-    import envs
-
     check_run_name(cfg.run.name)
     check_numbers(cfg)
-    for name in architectures:
-        if name not in ARCHITECTURES:
-            raise ConfigError(
-                f"embedding.architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}"
-            )
-    if not isinstance(cfg.state.time_feature, bool):
-        raise ConfigError(
-            f"state.time_feature must be true or false, got {cfg.state.time_feature!r}"
-        )
     try:
         check_reward_source(cfg.reward.source, user_video=cfg.expert.video is not None)
     except ValueError as err:
@@ -105,22 +81,10 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
                           f"got {cfg.population.size!r}")
     if not 0.0 < cfg.optim.lr_decay_to <= 1.0:
         raise ConfigError(f"optim.lr_decay_to must be in (0, 1], got {cfg.optim.lr_decay_to!r}")
-    if cfg.env.policy_camera not in envs.SEEN_CAMERAS:
-        raise ConfigError(
-            f"env.policy_camera={cfg.env.policy_camera!r} is not a seen third-person camera; "
-            f"expected one of {envs.SEEN_CAMERAS} (the paper's expert is seen in training)"
-        )
-    check_view_cameras(list(cfg.reward.cameras), "reward.cameras", cfg.env.policy_camera,
-                       cfg.reward.source, cfg.expert.video is not None)
-    check_select_cameras(cfg)
-    check_refresh(cfg)
     check_embedding_device(cfg)
-    if cfg.env.layout not in ("expert", "random"):
-        raise ConfigError(f"env.layout must be 'expert' or 'random', got {cfg.env.layout!r}")
-    check_expert_camera(cfg)
-    if cfg.embedding.shipped not in SHIPPED_SETS:
-        raise ConfigError(f"embedding.shipped must be one of {list(SHIPPED_SETS)}, got "
-                          f"{cfg.embedding.shipped!r}")
+    if cfg.expert.camera is not None and cfg.expert.video is not None:
+        raise ConfigError("expert.camera films the expert recorded here; your expert.video was "
+                          "filmed already: use expert.camera=null")
     if cfg.expert.video is not None:
         try:
             expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
@@ -135,8 +99,6 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
             + (f" times collector.num_collectors={c.num_collectors}"
                if c.num_collectors > 1 else "")
         )
-    if not isinstance(cfg.embedding.train, bool):
-        raise ConfigError(f"embedding.train must be true or false, got {cfg.embedding.train!r}")
     for name in architectures:
         path = embedding_source(cfg, name)
         if path is None:  # trained here
@@ -153,14 +115,6 @@ def check_inputs(cfg: DictConfig, architectures: Sequence[str]) -> ExpertVideo |
         try:
             check_embedding(load_embedding_net(checkpoint), name, cfg.env.image_size, str(path))
             check_cameras(checkpoint, cfg.env.policy_camera, str(path))
-            for camera in cfg.reward.cameras:
-                check_cameras(checkpoint, camera, str(path), role="reward camera (reward.cameras)")
-            for camera in cfg.eval.select_cameras:
-                check_cameras(checkpoint, camera, str(path),
-                              role="selection camera (eval.select_cameras)")
-            if cfg.refresh.every_frames is not None:
-                check_cameras(checkpoint, cfg.refresh.camera, str(path),
-                              role="refresh camera (refresh.camera)")
         except (EmbeddingMismatchError, ImageSizeError) as err:
             if cfg.embedding.checkpoints[name] is not None:
                 raise
@@ -184,7 +138,7 @@ def check_run_name(name: str) -> None:
                           f"empty): the run lands in run.root/run.name; got {name!r}")
 
 
-def check_numbers(cfg: DictConfig) -> None:
+def check_numbers(cfg: DDPGConfig) -> None:
     """Raises :class:`ConfigError` for a count, interval, scale or seed out of its range
     (:data:`LEAST_INTS`, :data:`POSITIVE_FLOATS`, :data:`SEED_KEYS`), naming the key."""
     for key, least in LEAST_INTS.items():
@@ -210,7 +164,7 @@ def check_numbers(cfg: DictConfig) -> None:
                           f"buffer.capacity={cfg.buffer.capacity}")
 
 
-def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
+def embedding_source(cfg: DDPGConfig, architecture: str) -> Path | None:
     """The checkpoint the run uses for ``architecture``: the user's (``embedding.checkpoints``),
     else the shipped one unless ``embedding.train``; None when it is to be trained here."""
     given = cfg.embedding.checkpoints[architecture]
@@ -219,10 +173,7 @@ def embedding_source(cfg: DictConfig, architecture: str) -> Path | None:
     return None if cfg.embedding.train else shipped_checkpoint(architecture, multi_view(cfg))
 
 
-SHIPPED_SETS = ("auto", "one_view", "multi_view")  # embedding.shipped
-
-
-def multi_view(cfg: DictConfig) -> bool:
+def multi_view(cfg: DDPGConfig) -> bool:
     """Whether the run starts from the shipped multi-view embeddings (``embedding.shipped``):
     ``auto`` takes them when the expert is filmed from another camera than the agent's."""
     if cfg.embedding.shipped != "auto":
@@ -230,10 +181,10 @@ def multi_view(cfg: DictConfig) -> bool:
     return cfg.expert.video is not None or expert_camera(cfg) != cfg.env.policy_camera
 
 
-def ensure_demos(cfg: DictConfig) -> Path:
+def ensure_demos(cfg: DDPGConfig) -> Path:
     """The embedding's demo dataset, as long as the agent's episodes and with as many beads."""
     import envs
-    from envs.recording import DatasetPreset
+    from envs.dataset import DatasetPreset
 
     preset = cfg.demos.preset
     if preset is None:
@@ -266,44 +217,12 @@ def _stale_expert(meta: dict, camera: str) -> bool:
             or not same_rendering(meta))
 
 
-def check_cameras(checkpoint: dict, camera: str, source: str,
-                  role: str = "policy camera (env.policy_camera)") -> None:
-    """Raises :class:`EmbeddingMismatchError` unless the embedding in ``checkpoint`` was trained
-    on demos seen by ``camera`` as the env has it (same eye, target and field of view). A
-    checkpoint that names no cameras (trained on a user's videos) is taken as it is; one that
-    does must also have been drawn as the env draws (``envs.scene.rendering``)."""
-    from envs.recording import camera_specs, drawn_as, same_rendering
-    from envs.scene import rendering
-
-    trained = checkpoint.get("cameras") or {}
-    if not trained:
-        return
-    if camera not in trained:
-        raise EmbeddingMismatchError(
-            f"{source} was trained on the cameras {sorted(trained)}, not on the env's {role} "
-            f"{camera!r}: pick one of those or train an embedding for it (embedding.train=true)"
-        )
-    current = camera_specs([camera])[camera]
-    if trained[camera] != current:
-        raise EmbeddingMismatchError(
-            f"{source} was trained on {camera!r} placed at {trained[camera]}, the env has it at "
-            f"{current} (another camera framing): train an embedding for these cameras "
-            "(embedding.train=true)"
-        )
-    if not same_rendering(checkpoint):
-        raise EmbeddingMismatchError(
-            f"{source} was trained on images drawn with {drawn_as(checkpoint)}, the env draws "
-            f"{rendering()} (an earlier bead drawing): train an embedding for this env "
-            "(embedding.train=true)"
-        )
-
-
 def checkpoint_seeds(path: Path) -> set[int]:
     """The reset seeds of the demos an embedding checkpoint was trained on (``demo_seeds``)."""
     return {int(seed) for seed in read_checkpoint(path).get("demo_seeds", [])}
 
 
-def check_embedding_device(cfg: DictConfig) -> None:
+def check_embedding_device(cfg: DDPGConfig) -> None:
     """Raises :class:`ConfigError` unless ``env.embedding_device`` names a device this machine
     has: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (``cuda`` when torch sees one)."""
     setting = cfg.env.embedding_device
@@ -314,9 +233,6 @@ def check_embedding_device(cfg: DictConfig) -> None:
         raise ConfigError(f"env.embedding_device must be {valid}, got {setting!r}") from None
     if device.type not in ("cpu", "cuda"):
         raise ConfigError(f"env.embedding_device must be {valid}, got {setting!r}")
-    if device.type == "cuda" and cfg.refresh.every_frames is not None:
-        raise ConfigError(f"refresh.every_frames trains the reward's network on the CPU: it "
-                          f"needs env.embedding_device=cpu, got {setting!r}")
     if device.type == "cuda" and cfg.collector.backend == "ray":
         raise ConfigError(f"collector.backend=ray runs its envs in Ray actors that ask for no "
                           f"GPU (Ray hides the GPUs from them): it needs "
@@ -328,71 +244,25 @@ def check_embedding_device(cfg: DictConfig) -> None:
                           "or auto")
 
 
-def check_expert_camera(cfg: DictConfig) -> None:
-    """Raises :class:`ConfigError` unless ``expert.camera`` is null or names a camera of the pour
-    world (``envs.CAMERAS``), for an expert recorded here."""
-    import envs
-
-    camera = cfg.expert.camera
-    if camera is None:
-        return
-    if camera not in envs.CAMERAS:
-        raise ConfigError(f"expert.camera={camera!r} is not a camera of the pour world; expected "
-                          f"one of {list(envs.CAMERAS)} (null: env.policy_camera)")
-    if cfg.expert.video is not None:
-        raise ConfigError("expert.camera films the expert recorded here; your expert.video was "
-                          "filmed already: use expert.camera=null")
-
-
-def expert_camera(cfg: DictConfig) -> str:
+def expert_camera(cfg: DDPGConfig) -> str:
     """The camera the recorded expert is filmed from: ``expert.camera``, else the policy camera."""
     return cfg.expert.camera or cfg.env.policy_camera
 
 
-def check_refresh(cfg: DictConfig) -> None:
-    """Raises :class:`ConfigError` for a ``refresh`` block that cannot run (checked only when
-    ``refresh.every_frames`` is set, except the interval itself)."""
-    r = cfg.refresh
-    try:
-        check_refresh_every(r.every_frames)
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
-    if r.every_frames is None:
-        return
-    if cfg.reward.source != "embedding" or list(cfg.reward.cameras):
-        raise ConfigError(
-            "refresh trains the embedding the reward compares: it needs reward.source=embedding "
-            f"and reward.cameras=[], got reward.source={cfg.reward.source}, reward.cameras="
-            f"{list(cfg.reward.cameras)}"
-        )
-    if cfg.collector.backend != "single":
-        raise ConfigError("refresh trains the reward's network in this process, where only "
-                          f"collector.backend=single runs it; got {cfg.collector.backend}")
-    if r.camera == cfg.env.policy_camera:
-        raise ConfigError(f"refresh.camera={r.camera} is the policy camera; the agent's episodes "
-                          "need a second view (first_person, or another seen camera)")
-    for key in ("iterations", "episodes"):
-        if r[key] < 1:
-            raise ConfigError(f"refresh.{key} must be >= 1, got {r[key]}")
-    if not r.lr > 0:
-        raise ConfigError(f"refresh.lr must be positive, got {r.lr}")
-
-
-def ensemble_sources(cfg: DictConfig) -> list[Path]:
+def ensemble_sources(cfg: DDPGConfig) -> list[Path]:
     """The reward ensemble's members: ``reward.ensemble``'s checkpoints, or with ``null`` the
     shipped members (:func:`atnet_rl.assets.shipped_ensemble`) where the run's reward is the
-    shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, no reward
-    cameras, refresh or ``compare``), and none otherwise."""
+    shipped AT-Net's alone (``reward.source=embedding`` with the shipped embedding, not
+    ``compare``), and none otherwise."""
     if cfg.reward.ensemble is not None:
         return [Path(p) for p in cfg.reward.ensemble]
     shipped = (cfg.reward.source == "embedding" and not cfg.compare
                and cfg.embedding.architecture == "atnet"
-               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi_view(cfg))
-               and not list(cfg.reward.cameras) and cfg.refresh.every_frames is None)
+               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi_view(cfg)))
     return shipped_ensemble(multi_view(cfg)) if shipped else []
 
 
-def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> None:
+def check_reward_ensemble(cfg: DDPGConfig, own: Sequence[Path | None] = ()) -> None:
     """Raises unless every member of the reward ensemble (:func:`ensemble_sources`) is an
     embedding checkpoint, other than the run's own (``own``) and each other, that can embed the
     env's policy camera, in a run whose reward is the policy camera's embedding
@@ -401,14 +271,11 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
     paths = ensemble_sources(cfg)
     if not paths:
         return
-    if (cfg.reward.source != "embedding" or list(cfg.reward.cameras) or cfg.compare
-            or cfg.refresh.every_frames is not None):
+    if cfg.reward.source != "embedding" or cfg.compare:
         raise ConfigError(
             "reward.ensemble takes the worst case of the policy camera's embedding rewards: it "
-            "needs reward.source=embedding, reward.cameras=[], refresh.every_frames=null and "
-            f"compare=false, got reward.source={cfg.reward.source}, reward.cameras="
-            f"{list(cfg.reward.cameras)}, refresh.every_frames={cfg.refresh.every_frames}, "
-            f"compare={cfg.compare}"
+            "needs reward.source=embedding and compare=false, got "
+            f"reward.source={cfg.reward.source}, compare={cfg.compare}"
         )
     resolved = [p.resolve() for p in paths]
     mine = {p.resolve() for p in own if p is not None}
@@ -427,60 +294,30 @@ def check_reward_ensemble(cfg: DictConfig, own: Sequence[Path | None] = ()) -> N
         check_cameras(checkpoint, cfg.env.policy_camera, str(path))
 
 
-def check_view_cameras(cameras: list[str], key: str, policy_camera: str, source: str,
-                       user_video: bool, allowed: tuple[str, ...] | None = None) -> None:
-    """Raises :class:`ConfigError` unless config key ``key`` (``reward.cameras``,
-    ``eval.select_cameras``) names distinct cameras of ``allowed`` (the seen third-person ones
-    by default) other than the policy camera, for the embedding reward with an expert recorded
-    here."""
-    import envs
-
-    if not cameras:
-        return
-    allowed = envs.SEEN_CAMERAS if allowed is None else allowed
-    wrong = [c for c in cameras if c not in allowed or c == policy_camera]
-    if wrong or len(set(cameras)) != len(cameras):
-        raise ConfigError(
-            f"{key}={cameras}: expected distinct cameras other than "
-            f"env.policy_camera={policy_camera} (one of {list(allowed)})"
-            + (f"; not one: {wrong}" if wrong else "; one is repeated")
-        )
-    if source != "embedding":
-        raise ConfigError(f"{key} compares embeddings: it needs reward.source=embedding, got "
-                          f"{source}")
-    if user_video:
-        raise ConfigError(
-            f"{key} compares the agent with the expert seen from other cameras, which a user's "
-            f"expert.video does not have; use {key}=[] or expert.video=null"
-        )
+def ensure_demos_and_expert(cfg: DDPGConfig, architectures: Sequence[str],
+                            user_video: ExpertVideo | None,
+                            timer: StageTimer) -> tuple[Path | None, ExpertVideo]:
+    """The demo dataset, recorded when an embedding is to be trained here (None otherwise), and
+    the expert video (:func:`ensure_expert`), which must be none of the demos any of the run's
+    embeddings, its reward ensemble's included, trained on; timed as stages ``demos`` and
+    ``expert``."""
+    sources = [embedding_source(cfg, name) for name in architectures]
+    demo_seeds = set().union(*(checkpoint_seeds(s) for s in sources if s is not None),
+                             *(checkpoint_seeds(p) for p in ensemble_sources(cfg)))
+    dataset = None
+    if None in sources:
+        with timer.stage("demos"):
+            dataset = ensure_demos(cfg)
+        demo_seeds |= dataset_seeds(dataset)
+    with timer.stage("expert"):
+        return dataset, ensure_expert(cfg, demo_seeds, user_video)
 
 
-def check_select_cameras(cfg: DictConfig) -> None:
-    """Raises :class:`ConfigError` for ``eval.select_cameras`` that cannot score evaluations."""
-    import envs
-
-    cameras = list(cfg.eval.select_cameras)
-    # the first-person camera too: every demo pairs it with a seen one, so the embedding knows it
-    check_view_cameras(cameras, "eval.select_cameras", cfg.env.policy_camera, cfg.reward.source,
-                       cfg.expert.video is not None, (*envs.SEEN_CAMERAS, *envs.FIRST_PERSON))
-    if not cameras:
-        return
-    shared = sorted(set(cameras) & set(cfg.reward.cameras))
-    if shared:
-        raise ConfigError(f"eval.select_cameras={cameras}: {shared} already in reward.cameras "
-                          "(the evaluation return sees them)")
-    if cfg.refresh.every_frames is not None:
-        raise ConfigError("eval.select_cameras scores with the start embedding, which a refresh "
-                          "changes for the reward: use eval.select_cameras=[] with "
-                          "refresh.every_frames")
-
-
-def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
+def ensure_expert(cfg: DDPGConfig, demo_seeds: set[int],
                   user_video: ExpertVideo | None) -> ExpertVideo:
     """The expert video: the user's, or one recorded from :func:`expert_camera` with a seed that
-    none of ``demo_seeds`` (the embeddings' training demos) is, and from each reward camera and
-    selection camera (``ExpertVideo.views``). A user's demo directory that names its seed must
-    not be one of ``demo_seeds`` either."""
+    none of ``demo_seeds`` (the embeddings' training demos) is. A user's demo directory that
+    names its seed must not be one of ``demo_seeds`` either."""
     if user_video is not None:
         seed = demo_seed(user_video.source) if user_video.source.is_dir() else None
         if seed in demo_seeds:
@@ -495,15 +332,10 @@ def ensure_expert(cfg: DictConfig, demo_seeds: set[int],
             f"expert.seed={seed} is the seed of a demo the embedding trained on: the expert "
             "video must be one it never saw; pick another expert.seed"
         )
-    expert = _expert_from(cfg, expert_camera(cfg))
-    # The same episode from each reward camera: the seed fixes the scene, the start pose and the
-    # scripted expert's jitter, and rendering does not touch the physics.
-    expert.views = {c: _expert_from(cfg, c).frames
-                    for c in (*cfg.reward.cameras, *cfg.eval.select_cameras)}
-    return expert
+    return _expert_from(cfg, expert_camera(cfg))
 
 
-def _expert_from(cfg: DictConfig, camera: str) -> ExpertVideo:
+def _expert_from(cfg: DDPGConfig, camera: str) -> ExpertVideo:
     """The recorded expert demo of ``cfg`` seen from ``camera`` (recorded when missing)."""
     seed, failure = cfg.expert.seed, cfg.expert.failure
     steps, size = cfg.env.max_episode_steps, cfg.env.image_size
@@ -522,40 +354,41 @@ def _expert_from(cfg: DictConfig, camera: str) -> ExpertVideo:
 BATCH_SHAPE_KEYS = ("sequences_per_batch", "steps_per_sequence")
 
 
-def trainer_overrides(cfg: DictConfig, architecture: str, dataset: Path) -> list[str]:
-    """The embedding trainer's ``key=value`` overrides for this run's embedding."""
-    size = cfg.env.image_size
-    return [
-        f"seed={cfg.seed}",
-        f"run.root={cfg.embedding.output_root}",
-        f"run.name=ddpg_pour_{architecture}_{size}px_seed{cfg.seed}",
-        f"data.root={dataset}",
-        f"embedding.image_size={size}",
-        f"train.max_iterations={cfg.embedding.iterations}",
-        f"train.eval_every={cfg.embedding.eval_every}",
-        *[f"data.{key}={cfg.embedding[key]}" for key in BATCH_SHAPE_KEYS
-          if cfg.embedding[key] is not None],
-        f"train.num_threads={cfg.num_threads}",
-        f"logger.wandb={cfg.logger.use_wandb}",
-        *(["preset=paper"] if cfg.embedding.paper_preset else []),
-        *([f"embedding.pretrained={cfg.embedding.pretrained}"] if cfg.embedding.pretrained else []),
-        *cfg.embedding.overrides,
-    ]
+def trainer_config(cfg: DDPGConfig, architecture: str, dataset: Path,
+                   config_dir: Path) -> EmbeddingTrainConfig:
+    """The embedding trainer's typed config for this run's embedding: its ``config_dir`` files
+    for ``architecture`` (and their paper preset with ``embedding.paper_preset``), this run's
+    values set on it (each checked against the trainer's schema), then ``embedding.overrides``,
+    which win."""
+    trainer = load_embedding_config(config_dir, architecture,
+                                    ["preset=paper"] if cfg.embedding.paper_preset else [])
+    size, e = cfg.env.image_size, cfg.embedding
+    data = {key: e[key] for key in BATCH_SHAPE_KEYS if e[key] is not None}
+    ours = {
+        "seed": cfg.seed,
+        "run": {"root": e.output_root, "name": f"ddpg_pour_{architecture}_{size}px_seed{cfg.seed}"},
+        "data": {"root": str(dataset), **data},
+        "embedding": {"image_size": size,
+                      **({"pretrained": e.pretrained} if e.pretrained else {})},
+        "train": {"max_iterations": e.iterations, "eval_every": e.eval_every,
+                  "num_threads": cfg.num_threads},
+        "logger": {"wandb": cfg.logger.use_wandb},
+    }
+    apply_layer(trainer, OmegaConf.create(ours), source="the DDPG config")
+    apply_overrides(trainer, e.overrides, source="embedding.overrides")
+    return trainer
 
 
-def ensure_embedding(cfg: DictConfig, architecture: str, dataset: Path | None,
+def ensure_embedding(cfg: DDPGConfig, architecture: str, dataset: Path | None,
                      config_dir: Path) -> Path:
     """The embedding checkpoint: :func:`embedding_source`'s, or trained here on ``dataset``
     (and reused when present)."""
-    from atnet_rl.train import load_embedding_config, train_embedding
-
     source = embedding_source(cfg, architecture)
     if source is not None:
         return source
     assert dataset is not None, "an embedding trained here needs the demos"
     size = cfg.env.image_size
-    overrides = trainer_overrides(cfg, architecture, dataset)
-    result = train_embedding(load_embedding_config(config_dir, architecture, overrides))
+    result = train_embedding(trainer_config(cfg, architecture, dataset, config_dir))
     check_embedding(load_embedding_net(result.best_checkpoint), architecture, size,
                     str(result.best_checkpoint))
     return Path(result.best_checkpoint)
