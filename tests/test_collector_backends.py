@@ -68,7 +68,7 @@ def collector_of(shared: Path, backend: str, *extra: str):
     envs = make_envs(cfg, checkpoint, expert)
     train_env, eval_env = envs.train, envs.eval
     actor, policy, learner = make_agent(cfg, eval_env)
-    eval_env.close()
+    eval_env.close(raise_if_closed=False)
     collector = make_collector(train_env, policy, BATCH, 4 * BATCH, 0, backend=backend,
                                cluster=make_cluster(cfg))
     return collector, actor, policy, learner, make_buffer(cfg)[0]
@@ -108,7 +108,7 @@ def test_multi_sync_workers_run_the_population_member_whose_turn_it_is(shared):
     checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
     envs = make_envs(cfg, checkpoint, expert)
     population = make_population(cfg, envs.eval)
-    envs.eval.close()
+    envs.eval.close(raise_if_closed=False)
     collector = make_collector(envs.train, population.policy, BATCH, 4 * BATCH, 0,
                                backend="multi_sync", cluster=make_cluster(cfg))
     try:
@@ -164,9 +164,9 @@ def test_a_collector_process_pays_the_reward_ensembles_worst_case(shared, tmp_pa
                                       ROOT / cfg.embedding.config_dir)
         envs[backend] = make_envs(cfg, checkpoint, expert, ensemble=[tmp_path / "member.pt"])
     for built in envs.values():
-        built.eval.close()
+        built.eval.close(raise_if_closed=False)
     plain_envs = make_envs(cfg, checkpoint, expert)
-    plain_envs.eval.close()
+    plain_envs.eval.close(raise_if_closed=False)
     plain = plain_envs.train[0]()
     actions = torch.rand(STEPS, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
     single = rewards_of(envs["single"].train, actions)
@@ -211,7 +211,7 @@ def test_every_embedding_network_runs_on_the_configured_device(shared, tmp_path)
     assert here is not embeddings_of(envs.eval)[0].model
     assert all(p.device.type == "cpu" for p in here.parameters())
     for env in (envs.train, envs.eval, elsewhere):
-        env.close()
+        env.close(raise_if_closed=False)  # the batched eval env was never started
 
 
 @pytest.mark.parametrize(("override", "horizon"), [("true", None), ("false", STEPS)])
@@ -224,7 +224,7 @@ def test_the_time_limit_rule_reaches_the_learner(shared, override, horizon):
     try:
         assert make_agent(cfg, envs.eval)[2].horizon == horizon
     finally:
-        envs.eval.close()
+        envs.eval.close(raise_if_closed=False)
         envs.train.close()
 
 
@@ -277,7 +277,7 @@ def pipelined_batches(shared: Path, before: float, after: float) -> tuple[list, 
     checkpoint = ensure_embedding(cfg, "atnet", shared / "demos", ROOT / cfg.embedding.config_dir)
     envs = make_envs(cfg, checkpoint, expert)
     actor = make_agent(cfg, envs.eval)[0]
-    envs.eval.close()
+    envs.eval.close(raise_if_closed=False)
     asked = []
 
     def prepare(batch: int) -> None:

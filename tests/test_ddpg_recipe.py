@@ -324,7 +324,7 @@ def test_an_ensemble_of_the_runs_own_embedding_changes_nothing(shared, tmp_path)
     other = checkpoint_with_cameras(tmp_path, camera_specs(["third_person_0"]))
     refused = run_recipe(*tiny(shared, tmp_path, "run.name=ens", trained,
                                f"reward.ensemble=[{other}]"), check=False)
-    assert refused.returncode != 0 and "with the reward ensemble" in refused.stderr
+    assert refused.returncode != 0 and "another embedding (or reward ensemble)" in refused.stderr
 
 
 def test_a_population_evaluates_every_member_keeps_the_best_and_resumes_as_one_run(shared,

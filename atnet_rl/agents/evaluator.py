@@ -170,4 +170,4 @@ class Evaluator:
         """Stops the background worker (a pending evaluation is dropped) and closes the env."""
         if self.background is not None:
             self.background.close()
-        self.env.close()
+        self.env.close(raise_if_closed=False)  # a batched env never stepped is closed already
