@@ -18,7 +18,13 @@ from envs.cameras import (
 from envs.dataset import DATASET_PRESETS, make_dataset, record_dataset_if_missing
 from envs.expert import FAILURE_KINDS, ScriptedExpert
 from envs.labels import LABEL_NAMES
-from envs.pour_env import MAX_JOINT_VELOCITY, TASK_STATE_NAMES, TASK_STATE_SCALE, PourEnv
+from envs.pour_env import (
+    MAX_JOINT_VELOCITY,
+    TASK_STATE_NAMES,
+    TASK_STATE_SCALE,
+    TASK_STATE_VERSION,
+    PourEnv,
+)
 from envs.recording import record_demo
 
 __all__ = [
@@ -27,6 +33,7 @@ __all__ = [
     "MAX_JOINT_VELOCITY",
     "TASK_STATE_NAMES",
     "TASK_STATE_SCALE",
+    "TASK_STATE_VERSION",
     "CAMERAS",
     "SEEN_CAMERAS",
     "UNSEEN_CAMERAS",

@@ -22,10 +22,12 @@ computes it from the pixels.
 info (every step and at reset): ``beads_in_target`` (fraction in [0, 1]), ``labels`` (dict of ints,
 see ``envs.labels``), ``target_toppled`` and ``source_cup_lost`` (bools), ``step`` (int), and
 ``task_state``: float32 [7], the task in a few numbers (``TASK_STATE_NAMES``): the source cup's
-middle (x, y, z, world, m), its signed tilt towards the target (rad), and the fractions of beads in
-the source cup, in the target cup and spilled (neither). ``TASK_STATE_SCALE`` is a typical size of
-each part (5 cm, 20 degrees, a quarter of the beads), so that ``(a - b) / TASK_STATE_SCALE`` weighs
-them alike; the ``state`` reward of the agents uses it.
+middle (x and y from the target cup's centre, z; world axes, m), its signed tilt towards the
+target (rad), and the fractions of beads in the source cup, in the target cup and spilled
+(neither). x and y are taken from the target so that one pour has one task state in every scene
+(``TASK_STATE_VERSION`` 2; version 1 had world x, y). ``TASK_STATE_SCALE`` is a typical size of
+each part (5 cm, 20 degrees, a quarter of the beads), so that ``(a - b) / TASK_STATE_SCALE``
+weighs them alike; the ``state`` reward of the agents uses it.
 
 Episodes end with ``terminated`` when the target cup tilts past 45 degrees (knocked over) or the
 source cup leaves ``WORKSPACE_BOUNDS`` (the cup is rigidly part of the arm, so "lost" means driven
@@ -69,19 +71,22 @@ WORKSPACE_BOUNDS = ((-0.1, 0.85), (-0.6, 0.6), (0.0, 0.9))
 TOPPLE_COS = float(np.cos(np.radians(45.0)))
 SETTLE_SECONDS = 0.25
 TASK_STATE_NAMES = (
-    "source_x", "source_y", "source_z", "source_tilt", "beads_in_source", "beads_in_target",
+    "source_dx", "source_dy", "source_z", "source_tilt", "beads_in_source", "beads_in_target",
     "beads_spilled",
 )
+# 2: x, y of the source cup from the target's centre (1: world x, y); in a recorded demo's meta.json
+TASK_STATE_VERSION = 2
 TASK_STATE_SCALE = np.array([0.05, 0.05, 0.05, np.radians(20.0), 0.25, 0.25, 0.25])
 MAX_SIM_JOINT_VELOCITY = 100.0  # pybullet clamps joint speeds here (its default maxJointVelocity)
 
 
-def task_state(m: PourMeasures) -> np.ndarray:
-    """The ``task_state`` info entry (see the module docstring) of one measurement."""
+def task_state(m: PourMeasures, target_xy: np.ndarray) -> np.ndarray:
+    """The ``task_state`` info entry (see the module docstring) of one measurement, the target
+    cup's centre at ``target_xy`` (world, m)."""
     spilled = max(1.0 - m.beads_in_source - m.beads_in_target, 0.0)
     return np.array(
-        [*m.source_middle, np.radians(m.signed_tilt_deg), m.beads_in_source, m.beads_in_target,
-         spilled],
+        [*(m.source_middle[:2] - target_xy), m.source_middle[2], np.radians(m.signed_tilt_deg),
+         m.beads_in_source, m.beads_in_target, spilled],
         dtype=np.float32,
     )
 
@@ -274,7 +279,8 @@ class PourEnv(gymnasium.Env):
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         q, qd = self.joint_state()
         self._pixels = self.render_camera(self.policy_camera)
-        m = measure(self.pour_state())
+        state = self.pour_state()
+        m = measure(state)
         self._measures = m
         lost = not all(
             lo <= v <= hi for v, (lo, hi) in zip(m.source_middle, WORKSPACE_BOUNDS, strict=True)
@@ -290,7 +296,7 @@ class PourEnv(gymnasium.Env):
             "target_toppled": m.target_upright_cos < TOPPLE_COS,
             "source_cup_lost": lost,
             "step": self.step_count,
-            "task_state": task_state(m),
+            "task_state": task_state(m, state.target_position[:2]),
         }
         return obs, info
 

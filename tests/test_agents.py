@@ -1,6 +1,7 @@
 """atnet_rl.agents and the time feature: specs on real envs, reward sources on constructed cases,
 seeded episodes, the learner's pieces and the evaluation summary."""
 
+import json
 import math
 
 import numpy as np
@@ -111,13 +112,34 @@ def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, wid
         env.close()
     assert rollout["observation"].shape == (4, width)
     assert state_keys(time_feature)[-1] == ("time_feature" if time_feature else "joint_vel")
-    assert state_keys(time_feature, "task_state")[0] == "task_state"
+    assert state_keys(time_feature, "task_state")[:3] == ("joint_pos", "joint_vel", "task_state")
     assert state_keys(time_feature, "joint_pos")[0] == "atnet_embedding"
     if time_feature:
         assert rollout["observation"][:, -1].tolist() == [0.0, 0.25, 0.5, 0.75]
     # the joints reward: minus the distance of the joint angles to the (all-zero) expert's
     assert torch.allclose(rollout["next", "reward"].squeeze(-1),
                           -rollout["next", "joint_pos"].norm(dim=-1))
+
+
+def test_target_cup_puts_the_task_states_offset_after_the_embedding(net):
+    video = ExpertVideo(np.zeros((5, 32, 32, 3), np.uint8), np.zeros((5, 6)), envs.__path__[0])
+    target = alignment_target("joints", video)
+    env = make_pour_env(ATNetEmbedding(net), target, image_size=32, policy_camera="third_person_0",
+                        num_beads=4, max_episode_steps=4, layout_seed=None, seed=3,
+                        target_cup=True)
+    try:
+        check_env_specs(env)
+        rollout = env.rollout(4)
+    finally:
+        env.close()
+    assert rollout["observation"].shape == (4, 47)
+    dim = net.embedding_dim
+    offset = rollout["observation"][:, dim + 12:dim + 14]  # after embedding, joint_pos, joint_vel
+    assert torch.equal(offset, rollout["target_offset"])
+    assert torch.equal(offset, rollout["task_state"][:, :2])
+    assert torch.equal(rollout["observation"][:, dim:dim + 6], rollout["joint_pos"])
+    assert state_keys(True, target_cup=True) == ("atnet_embedding", "joint_pos", "joint_vel",
+                                                 "target_offset", "time_feature")
 
 
 def test_pour_env_with_a_reward_ensemble_pays_the_worst_member(net):
@@ -180,7 +202,8 @@ def test_parallel_workers_run_their_own_episode_seeds(net):
 def expert_demo(tmp_path, frames: int = 6, seed: int = 0) -> ExpertVideo:
     rng = np.random.default_rng(seed)
     meta = {"joint_pos": rng.normal(size=(frames, 6)).tolist(),
-            "task_state": rng.normal(size=(frames, 7)).tolist()}
+            "task_state": rng.normal(size=(frames, 7)).tolist(),
+            "task_state_version": envs.TASK_STATE_VERSION}
     images = rng.integers(0, 256, size=(frames, 32, 32, 3), dtype=np.uint8)
     directory = write_demo(tmp_path / f"expert{seed}", [images], [{"c": 0}] * frames, meta)
     from atnet_rl.agents import load_expert_video
@@ -237,6 +260,13 @@ def test_reward_source_errors(tmp_path):
         alignment_target("state", bare)
     with pytest.raises(ValueError, match="needs the embedding transform"):
         alignment_target("embedding", bare)
+    old = expert_demo(tmp_path, seed=1)
+    meta_path = old.source / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["task_state_version"]  # recorded before the task state's target frame
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(ExpertVideoError, match="version 1, the env measures version 2"):
+        alignment_target("state", old)
 
 
 def test_weights_must_fit_the_trajectory():
@@ -457,3 +487,19 @@ def test_total_updates_counts_the_batches_that_learn():
     cfg.collector.init_random_frames = 0
     cfg.collector.total_frames = 20001  # the collector rounds up to 251 whole batches
     assert total_updates(cfg) == 251 * 40
+
+
+@pytest.mark.parametrize(("source", "target_cup", "width", "start"), [
+    ("embedding", False, 32 + 12 + 9, 32),
+    ("embedding", True, 32 + 12 + 2 + 9, 32),
+    ("joints", False, 32 + 12 + 9, 32),
+    ("state", False, 7 + 12 + 9, 0),  # the task state sorts after the joints
+    ("state", True, 7 + 12 + 2 + 9, 0),
+])
+def test_joint_angles_are_found_in_a_runs_observation(source, target_cup, width, start):
+    from atnet_rl.agents.agent_demos import _joint_pos_start
+
+    cfg = OmegaConf.create({"env": {"max_episode_steps": 80}, "reward": {"source": source},
+                            "state": {"time_feature": True, "time_frequencies": 4,
+                                      "target_cup": target_cup}})
+    assert _joint_pos_start(cfg, width) == start

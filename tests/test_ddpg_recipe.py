@@ -143,8 +143,7 @@ def check_outputs(run: Path, stdout: str) -> None:
     assert summary["reward_source"] == "joints" and summary["architecture"] == "AT-Net"
     assert summary["episodes"] == 1 and summary["frames"] == 4 * STEPS
     assert [e["frames"] for e in summary["evaluations"]] == [2 * STEPS, 4 * STEPS]
-    assert all(len(e) == 6 for e in summary["evaluations"])
-    assert all(e["selection_score"] == e["mean_return"] for e in summary["evaluations"])
+    assert all(len(e) == 5 for e in summary["evaluations"])
     assert summary["mean_return"] < 0 and summary["mean_joint_distance"] >= 0
     assert "used: source frames 0-12" in summary["expert_frames"]
     # utd 0.5 from the first batch on (init_random_frames = one batch): STEPS / 2 per batch
@@ -334,12 +333,12 @@ def test_a_population_evaluates_every_member_keeps_the_best_and_resumes_as_one_r
     summary = json.loads((tmp_path / "p" / "eval.json").read_text())
     assert summary["population"] == 2
     for row in summary["evaluations"]:
-        scores = [row["member0_selection_score"], row["member1_selection_score"]]
-        assert row["selection_score"] == max(scores) == scores[row["member"]]
+        scores = [row["member0_mean_return"], row["member1_mean_return"]]
+        assert row["mean_return"] == max(scores) == scores[row["member"]]
     assert summary["evaluations"][0]["member0_mean_return"] \
         != summary["evaluations"][0]["member1_mean_return"]  # two actors, not one twice
     state, stored = buffer_contents(tmp_path / "p")
-    kept = max(summary["evaluations"], key=lambda row: row["selection_score"])
+    kept = max(summary["evaluations"], key=lambda row: row["mean_return"])
     assert state["best_actor"]["member"] == kept["member"]
     assert summary["actor"] == (f"best (evaluation return at {kept['frames']} frames, member "
                                 f"{kept['member']})")

@@ -76,6 +76,21 @@ def test_layout_seed_option_keeps_the_scene_and_varies_the_start_pose():
     assert np.abs(np.array(starts) - envs.pour_env.HOME_JOINTS).max() <= jitter
 
 
+def test_task_state_positions_are_from_the_target_cup_centre():
+    env = envs.PourEnv(image_size=16, num_beads=2)
+    try:
+        for seed in (3, 4):  # two scenes: the target elsewhere, the arm at home either way
+            _, info = env.reset(seed=seed)
+            state = env.pour_state()
+            middle = measure(state).source_middle
+            np.testing.assert_allclose(info["task_state"][:2],
+                                       middle[:2] - state.target_position[:2], atol=1e-6)
+            assert info["task_state"][2] == pytest.approx(middle[2], abs=1e-6)
+            np.testing.assert_allclose(state.target_position[:2], env.target_xy, atol=1e-3)
+    finally:
+        env.close()
+
+
 def test_gymnasium_check_env():
     e = envs.PourEnv(image_size=16, max_episode_steps=5)
     check_env(e, skip_render_check=False)

@@ -173,8 +173,7 @@ def test_requeue_restores_the_forced_order_and_rejects_indices_outside_the_stora
 
 def summary(mean_return: float, success: float) -> dict[str, float]:
     return {"mean_return": mean_return, "mean_beads_in_target": success,
-            "success_rate": success, "mean_joint_distance": 1.0,
-            "selection_score": mean_return}
+            "success_rate": success, "mean_joint_distance": 1.0}
 
 
 def test_a_population_evaluation_row_names_the_member_and_holds_every_members_numbers():

@@ -33,6 +33,16 @@ from tqdm import tqdm
 
 from atnet_rl.agents.ddpg import TrainingCheckpoint
 from atnet_rl.agents.expert_video import expert_scene_seed
+from atnet_rl.agents.imitation_env import TASK_STATE_WIDTH, state_keys
+from atnet_rl.agents.keys import (
+    EMBEDDING_KEY,
+    JOINT_POS_KEY,
+    JOINT_VEL_KEY,
+    SOURCE_KEYS,
+    TARGET_OFFSET_KEY,
+    TASK_STATE_KEY,
+    TIME_KEY,
+)
 from atnet_rl.transforms import TimeFeature
 from envs.cameras import SEEN_CAMERAS, demo_cameras
 from envs.recording import replay_rollout
@@ -59,10 +69,15 @@ class RunEpisode:
 
 
 def _joint_pos_start(cfg: DictConfig, width: int) -> int:
-    """Where ``joint_pos`` starts in a run's ``"observation"`` of ``width`` entries: they are
-    ``imitation_env.state_keys``, i.e. embedding or task state, joint_pos, joint_vel[, time]."""
+    """Where ``joint_pos`` starts in a run's ``"observation"`` of ``width`` entries, its
+    ``imitation_env.state_keys`` concatenated."""
     time = TimeFeature(cfg.env.max_episode_steps, frequencies=cfg.state.time_frequencies)
-    return width - 12 - (time.width if cfg.state.time_feature else 0)
+    keys = state_keys(cfg.state.time_feature, SOURCE_KEYS[cfg.reward.source],
+                      cfg.state.get("target_cup", False))
+    widths = {JOINT_POS_KEY: 6, JOINT_VEL_KEY: 6, TASK_STATE_KEY: TASK_STATE_WIDTH,
+              TARGET_OFFSET_KEY: 2, TIME_KEY: time.width}
+    embedding = width - sum(widths[key] for key in keys if key != EMBEDDING_KEY)
+    return sum(widths.get(key, embedding) for key in keys[:keys.index(JOINT_POS_KEY)])
 
 
 def run_episodes(run_dir: str | os.PathLike) -> tuple[DictConfig, list[RunEpisode]]:

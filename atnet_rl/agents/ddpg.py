@@ -38,8 +38,7 @@ from atnet_rl.replay_files import check_data_dir, load_buffer, save_buffer
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 LOSS_KINDS = ("ddpg", "td3")
-EVALUATION_KEYS = ("mean_return", "mean_beads_in_target", "success_rate", "mean_joint_distance",
-                   "selection_score")
+EVALUATION_KEYS = ("mean_return", "mean_beads_in_target", "success_rate", "mean_joint_distance")
 
 
 def forced_per_update(frames_per_batch: int, updates_per_batch: int) -> int:

@@ -50,7 +50,7 @@ from atnet_rl.agents.throughput import StageTimer
 @dataclass
 class BestActor:
     """The actor weights with the highest evaluation score so far (``None`` before any): the
-    recipe offers each evaluation's ``selection_score``, its mean return."""
+    recipe offers each evaluation's mean return (the agent's own reward)."""
 
     score: float = -math.inf
     frames: int = 0
@@ -133,8 +133,8 @@ class Evaluator:
 
     def _keep(self, request: EvaluationRequest, members: list[dict[str, Any]]) -> dict[str, float]:
         """Records an evaluation (each member's summary) and offers the best member's weights."""
-        top = max(range(len(members)), key=lambda k: members[k]["selection_score"])
-        self.best.offer(request.weights[top], members[top]["selection_score"], request.frames,
+        top = max(range(len(members)), key=lambda k: members[k]["mean_return"])
+        self.best.offer(request.weights[top], members[top]["mean_return"], request.frames,
                         member=top)
         return self.progress.add_evaluation(members, top, frames=request.frames)
 

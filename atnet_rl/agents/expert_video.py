@@ -228,7 +228,7 @@ def record_expert_demo(
     ``camera_specs`` and ``rendering`` (so that a later camera framing or bead drawing records it
     again), ``failure``,
     ``beads_in_target`` (at the end), ``joint_pos`` and ``task_state`` (the env's
-    ``info["task_state"]`` per frame, for the ``state`` reward).
+    ``info["task_state"]`` per frame, for the ``state`` reward) with its ``task_state_version``.
 
     Args:
         directory: the demo directory to write (atomically, by :func:`atnet_rl.data.write_demo`).
@@ -272,6 +272,7 @@ def record_expert_demo(
         "beads_in_target": float(info["beads_in_target"]),
         "role": "expert video for ddpg_pour (not in any embedding dataset)",
         "task_state": np.stack(task_state).astype(np.float64).tolist(),
+        "task_state_version": envs.TASK_STATE_VERSION,
     }
     return write_expert_demo(
         directory, np.stack(frames), np.stack(joints), labels, meta, fps=env.metadata["render_fps"]

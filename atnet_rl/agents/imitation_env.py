@@ -2,7 +2,8 @@
 
 One env step, in order::
 
-    envs.PourEnv (pixels, joint_pos, joint_vel; info: beads_in_target, task_state)   in each worker
+    envs.PourEnv (pixels, joint_pos, joint_vel; info: beads_in_target, task_state,  in each worker
+                  target_offset = task_state[:2])
       -> SeededEpisodes: episode k from seed + k, every episode in one scene (or not)
       -> GymWrapper (TorchRL)                       [ParallelEnv of n workers when n > 1]
     TransformedEnv(Compose(                                                  in the main process
@@ -15,12 +16,15 @@ One env step, in order::
                                member's embedding made by its own ATNetEmbedding before the
                                state's, or all of them by one FusedEmbedding (fuse_embeddings);
                                min_k R^k_t]
-      CatTensors,              (embedding, joint_pos, joint_vel[, time_feature]) -> "observation"
+      CatTensors,              (embedding, joint_pos, joint_vel[, target_offset][, time_feature])
+                               -> "observation"
       RewardSum))              "episode_reward"
 
 The paper's MDP state (Section II-C) is the image embedding plus the joint angles and velocities;
 the time feature is ours and on by default, because the reward is indexed by time
-(:class:`~atnet_rl.transforms.TimeFeature` says why). The embedding transform sits outside the
+(:class:`~atnet_rl.transforms.TimeFeature` says why). The target cup's offset (``target_cup``) is
+ours too and off by default: in scenes that change per episode it says where the target is, as a
+cup detector would, where the embedding alone may not. The embedding transform sits outside the
 :class:`~torchrl.envs.ParallelEnv`, so one network embeds the frames of every worker in one batch;
 the workers only simulate and render.
 
@@ -58,6 +62,7 @@ from atnet_rl.agents.keys import (
     EMBEDDING_KEY,
     OBSERVATION_KEY,
     PAPER_STATE_KEYS,
+    TARGET_OFFSET_KEY,
     TASK_STATE_KEY,
     TIME_KEY,
 )
@@ -76,8 +81,12 @@ TASK_STATE_WIDTH = 7  # envs.TASK_STATE_NAMES
 WORKER_SEED_STRIDE = 1_000_000  # episode seeds of ParallelEnv worker i: seed + i * stride + k
 
 
-def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY) -> tuple[str, ...]:
-    """The entries concatenated into the agent's ``"observation"``, in order.
+def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY,
+               target_cup: bool = False) -> tuple[str, ...]:
+    """The entries concatenated into the agent's ``"observation"``, in their order there (by name,
+    as :class:`~torchrl.envs.CatTensors` sorts them): the embedding (or the task state), the joint
+    angles and velocities, the target cup's offset if ``target_cup``, the time feature if
+    ``time_feature``.
 
     With the ``state`` ceiling (``reward_key="task_state"``) the task state takes the embedding's
     place: a perfect embedding is in the state as well as in the reward, and without it the bead
@@ -85,8 +94,9 @@ def state_keys(time_feature: bool, reward_key: str = EMBEDDING_KEY) -> tuple[str
     reward compares are in the state already, and the embedding stays.
     """
     first = TASK_STATE_KEY if reward_key == TASK_STATE_KEY else EMBEDDING_KEY
-    keys = (first, *PAPER_STATE_KEYS[1:])
-    return (*keys, TIME_KEY) if time_feature else keys
+    keys = (first, *PAPER_STATE_KEYS[1:], *([TARGET_OFFSET_KEY] if target_cup else []),
+            *([TIME_KEY] if time_feature else []))
+    return tuple(sorted(keys))
 
 
 class SeededEpisodes(gymnasium.Wrapper):
@@ -99,7 +109,8 @@ class SeededEpisodes(gymnasium.Wrapper):
 
     ``layout_seed=s`` builds every episode in the scene of ``reset(seed=s)``, from the start pose of
     its own seed (``PourEnv``'s ``layout_seed`` option). It also casts the info entries that
-    TorchRL's info reader keeps (``beads_in_target``, ``task_state``) to float32.
+    TorchRL's info reader keeps (``beads_in_target``, ``task_state``) to float32 and adds
+    ``target_offset``, the task state's first two entries.
 
     Args:
         env: an ``envs.PourEnv`` (possibly wrapped).
@@ -122,9 +133,11 @@ class SeededEpisodes(gymnasium.Wrapper):
 
     @staticmethod
     def _info(info: dict[str, Any]) -> dict[str, Any]:
+        task_state = np.asarray(info["task_state"], dtype=np.float32)
         return {
             "beads_in_target": np.float32(info["beads_in_target"]),
-            "task_state": np.asarray(info["task_state"], dtype=np.float32),
+            "task_state": task_state,
+            "target_offset": task_state[:2].copy(),
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -154,7 +167,8 @@ def make_base_env(
     first_episode: int = 0,
 ) -> GymWrapper:
     """One pour world as a TorchRL env: ``pixels``, ``joint_pos``, ``joint_vel`` and the info
-    entries ``beads_in_target`` (float32 scalar) and ``task_state`` (float32 [7]) in every step.
+    entries ``beads_in_target`` (float32 scalar), ``task_state`` (float32 [7]) and
+    ``target_offset`` (float32 [2]) in every step.
 
     Module level and keyword-only in use so that ``functools.partial(make_base_env, ...)``
     pickles into :class:`~torchrl.envs.ParallelEnv` workers.
@@ -180,6 +194,7 @@ def make_base_env(
     spec = {
         "beads_in_target": Unbounded(shape=(), dtype=torch.float32),
         "task_state": Unbounded(shape=(TASK_STATE_WIDTH,), dtype=torch.float32),
+        "target_offset": Unbounded(shape=(2,), dtype=torch.float32),
     }
     return wrapped.set_info_dict_reader(default_info_dict_reader(list(spec), spec=spec))
 
@@ -197,6 +212,7 @@ def make_pour_env(
     first_episode: int = 0,
     time_feature: bool = True,
     time_frequencies: int = 0,
+    target_cup: bool = False,
     terminate_on_failure: bool = False,
     num_workers: int = 1,
     reward_scale: float = 1.0,
@@ -224,6 +240,8 @@ def make_pour_env(
             ``False`` is the paper's state exactly.
         time_frequencies (int): sin/cos pairs of the time feature
             (:class:`~atnet_rl.transforms.TimeFeature`'s ``frequencies``).
+        target_cup (bool): put ``target_offset`` (the source cup's middle from the target cup's
+            centre, x and y in m) in the state. Defaults to ``False``.
         num_workers (int): ``1``: the env in this process; ``n > 1``: a
             :class:`~torchrl.envs.ParallelEnv` of ``n`` worker processes (batch size ``[n]``)
             with every transform in this process.
@@ -296,7 +314,7 @@ def make_pour_env(
           if time_feature else []),
         reward,
         *([ExcludeTransform(*member_keys)] if member_keys else []),
-        CatTensors(list(state_keys(time_feature, target.key)), out_key=OBSERVATION_KEY,
+        CatTensors(list(state_keys(time_feature, target.key, target_cup)), out_key=OBSERVATION_KEY,
                    del_keys=False),
         RewardSum(),
     )

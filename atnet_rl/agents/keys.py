@@ -17,6 +17,7 @@ JOINT_POS_KEY = "joint_pos"  # the arm's joint angles (rad)
 JOINT_VEL_KEY = "joint_vel"  # their velocities
 TASK_STATE_KEY = "task_state"  # cup middle, tilt, bead fractions (envs.TASK_STATE_NAMES)
 BEADS_KEY = "beads_in_target"  # fraction of the beads in the target cup
+TARGET_OFFSET_KEY = "target_offset"  # the source cup's middle from the target cup's centre, m
 TIME_KEY = "time_feature"  # t / max_episode_steps (and its Fourier features)
 OBSERVATION_KEY = "observation"  # the agent's state, the entries of state_keys concatenated
 PAPER_STATE_KEYS = (EMBEDDING_KEY, JOINT_POS_KEY, JOINT_VEL_KEY)  # the paper's state (II-C)
@@ -27,4 +28,5 @@ ENSEMBLE_KEY_PREFIX = "ensemble_embedding_"
 # Entries the replay buffer does not need: the state is in "observation" (the reward source's
 # entry stays out too: rewards are computed once, at collection), and the collector's trajectory
 # ids restart with every collector, so a resumed run would store other ones.
-NOT_FOR_BUFFER = (BEADS_KEY, TASK_STATE_KEY, TIME_KEY, "collector", *PAPER_STATE_KEYS)
+NOT_FOR_BUFFER = (BEADS_KEY, TASK_STATE_KEY, TARGET_OFFSET_KEY, TIME_KEY, "collector",
+                  *PAPER_STATE_KEYS)

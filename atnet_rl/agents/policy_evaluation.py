@@ -11,10 +11,6 @@ Metrics of one evaluation (written to ``eval.json`` by the recipe):
   ``mean_t ||q_agent(t) - q_expert(min(t, T-1))||_2`` (radians, 6 joints), where ``q(0)`` is the
   reset state and ``q(t)`` the state after the ``t``-th action, for both trajectories; ``None``
   when the expert's joint trajectory is unknown (a user's own video).
-- ``mean_view_returns``: with ``scorers``, the mean over episodes of each scorer's return (a
-  number of an episode's rollout); per episode in ``view_returns``.
-- ``selection_score``: what the recipe keeps the best actor by, the mean of ``mean_return`` and
-  each scorer's mean return (``mean_return`` without scorers).
 
 Examples:
     >>> import numpy as np
@@ -25,7 +21,7 @@ Examples:
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,16 +65,13 @@ class EvaluationResult:
     joint_distances: list[float] | None
     success_threshold: float
     frames: np.ndarray | None = field(default=None, repr=False)
-    view_returns: dict[str, list[float]] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able metrics (see the module docstring)."""
         beads = np.asarray(self.beads_in_target)
-        mean_return = float(np.mean(self.returns))
-        view_means = {name: float(np.mean(r)) for name, r in self.view_returns.items()}
         return {
             "episodes": len(self.returns),
-            "mean_return": mean_return,
+            "mean_return": float(np.mean(self.returns)),
             "returns": [float(r) for r in self.returns],
             "mean_beads_in_target": float(beads.mean()),
             "beads_in_target": [float(b) for b in beads],
@@ -88,9 +81,6 @@ class EvaluationResult:
                 None if self.joint_distances is None else float(np.mean(self.joint_distances))
             ),
             "joint_distances": self.joint_distances,
-            "view_returns": self.view_returns,
-            "mean_view_returns": view_means,
-            "selection_score": float(np.mean([mean_return, *view_means.values()])),
         }
 
 
@@ -109,7 +99,6 @@ def evaluate_policy(
     keep_frames: bool = True,
     pixels_key: str = "pixels",
     seed: int | None = None,
-    scorers: Mapping[str, Callable[[TensorDictBase], float]] | None = None,
     progress: bool = True,
 ) -> EvaluationResult:
     """Runs ``episodes`` rollouts with the deterministic (noise-free) ``actor``.
@@ -140,23 +129,17 @@ def evaluate_policy(
         seed (int, optional): ``env.set_seed(seed)`` first, so that every evaluation with one
             seed replays the same start poses (an env of
             :class:`~atnet_rl.agents.imitation_env.SeededEpisodes`).
-        scorers (mapping, optional): name -> a function of an episode's rollout that returns a
-            number, kept per episode in ``view_returns``.
         progress (bool): show a progress bar of the episodes.
     """
     if episodes < 1:
         raise ValueError(f"eval episodes must be >= 1, got {episodes}")
     returns, beads, distances, frames = [], [], [], None
-    scorers = dict(scorers or {})
-    view_returns: dict[str, list[float]] = {name: [] for name in scorers}
 
     def record(rollout: TensorDictBase) -> None:
         """Keeps the numbers of one episode's rollout ``[T]``."""
         nonlocal frames
         returns.append(float(rollout["next", "reward"].sum()))
         beads.append(float(rollout["next", "beads_in_target"][-1]))
-        for name, scorer in scorers.items():
-            view_returns[name].append(scorer(rollout))
         if expert_joint_pos is not None:
             joints = _trajectory(rollout, "joint_pos").numpy()
             distances.append(joint_trajectory_distance(joints, expert_joint_pos))
@@ -177,7 +160,6 @@ def evaluate_policy(
         joint_distances=distances if expert_joint_pos is not None else None,
         success_threshold=success_threshold,
         frames=frames,
-        view_returns=view_returns,
     )
 
 

@@ -10,15 +10,18 @@ source           entry compared      expert trajectory
 ``embedding``    ``atnet_embedding``  the embedding of every frame of the expert video (paper)
 ``joints``       ``joint_pos``        the expert demo's joint angles (``meta.json`` ``joint_pos``)
 ``state``        ``task_state``       the expert demo's task state (``meta.json`` ``task_state``):
-                                      source cup middle, its tilt, fractions of beads in the
-                                      source cup, in the target, spilled; each part divided by
+                                      source cup middle (x, y from the target cup), its tilt,
+                                      fractions of beads in the source cup, in the target,
+                                      spilled; each part divided by
                                       ``envs.TASK_STATE_SCALE`` so that 5 cm, 20 degrees and a
                                       quarter of the beads count alike
 ===============  ==================  =============================================================
 
 ``joints`` and ``state`` are what a perfect embedding could give: one that maps a frame to exactly
 the arm's pose, or to exactly the task's progress. They say what the RL side can reach at all, and
-need an expert that this project recorded (a user's video has neither trajectory).
+need an expert that this project recorded (a user's video has neither trajectory). In scenes that
+change per episode (``env.layout=random``) only ``state`` is one: its positions are taken from the
+target cup, while the expert's joint angles pour into the expert's own target.
 
 Examples:
     >>> import numpy as np
@@ -81,6 +84,13 @@ def expert_task_state(expert: ExpertVideo) -> np.ndarray:
         raise ExpertVideoError(
             f"{meta_path} has no task_state: reward.source=state needs an expert demo recorded "
             "by atnet_rl.agents.record_expert_demo"
+        )
+    import envs  # the task state's definition lives with the env that measures it
+
+    if meta.get("task_state_version", 1) != envs.TASK_STATE_VERSION:
+        raise ExpertVideoError(
+            f"{meta_path} has a task_state of version {meta.get('task_state_version', 1)}, the "
+            f"env measures version {envs.TASK_STATE_VERSION}: record the expert demo again"
         )
     state = np.asarray(meta["task_state"], dtype=np.float64)
     timing = expert.timing

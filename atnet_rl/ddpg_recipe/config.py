@@ -84,6 +84,7 @@ class EnvConfig:
 class StateConfig:
     time_feature: bool = MISSING
     time_frequencies: int = MISSING
+    target_cup: bool = MISSING
 
 
 @dataclass

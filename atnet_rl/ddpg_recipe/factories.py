@@ -84,7 +84,7 @@ def make_envs(
         num_beads=cfg.env.num_beads, max_episode_steps=cfg.env.max_episode_steps,
         layout_seed=expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed),
         time_feature=cfg.state.time_feature, time_frequencies=cfg.state.time_frequencies,
-        terminate_on_failure=cfg.env.terminate_on_failure,
+        target_cup=cfg.state.target_cup, terminate_on_failure=cfg.env.terminate_on_failure,
         reward_scale=cfg.reward.scale, reward_window=cfg.reward.window,
         reward_normalize=cfg.reward.normalize,
         reward_ensemble=make_reward_ensemble(ensemble, expert, device),

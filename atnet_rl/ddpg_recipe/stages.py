@@ -208,12 +208,14 @@ def dataset_seeds(root: Path) -> set[int]:
 
 
 def _stale_expert(meta: dict, camera: str) -> bool:
-    """An expert demo recorded before the task state was kept, with other camera specs or with
-    the beads drawn otherwise."""
+    """An expert demo recorded before the task state was kept (or in its world-frame version),
+    with other camera specs or with the beads drawn otherwise."""
+    from envs import TASK_STATE_VERSION
     from envs.recording import camera_specs, same_rendering
 
     recorded = meta.get("camera_specs", {}).get(camera)
-    return ("task_state" not in meta or recorded != camera_specs([camera])[camera]
+    return ("task_state" not in meta or meta.get("task_state_version", 1) != TASK_STATE_VERSION
+            or recorded != camera_specs([camera])[camera]
             or not same_rendering(meta))
 
 

@@ -38,6 +38,9 @@ state:
                             # false: the paper's state exactly (embedding, joint angles, joint velocities)
   time_frequencies: 4       # also sin/cos(pi k t/T), k = 1..K, in the state: a sharp function of time is
                             # easier to fit from a Fourier encoding than from t/T alone (0: t/T only)
+  target_cup: false         # true: the source cup's middle from the target cup's centre (x, y in m, as a cup
+                            # detector would give it) in the agent's state, beyond the paper: where the
+                            # target is when the scene changes per episode (env.layout=random)
 
 demos:
   root: runs/datasets/ddpg_pour  # where the embedding's demo dataset is recorded (reused when present)
