@@ -44,6 +44,7 @@ from tqdm import tqdm
 
 from atnet_rl import viz
 from atnet_rl.config import load_config, to_dict
+from atnet_rl.ddpg_recipe.report import ddpg_stage_seconds
 from atnet_rl.files import atomic_open, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,8 +105,7 @@ def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
     seconds = 0.0
     if (run_dir / "throughput.json").is_file():
         times = json.loads((run_dir / "throughput.json").read_text())
-        seconds = sum(times.get(k, 0.0) for k in ("collect_s", "learning_s", "eval_s",
-                                                  "collector_start_s"))
+        seconds = ddpg_stage_seconds(times)
     return SeedRun(
         run=str(run_dir), seed=int(cfg.seed), frames=int(summary["frames"]),
         population=population, eval_episodes=int(cfg.eval.episodes), evaluations=evaluations,

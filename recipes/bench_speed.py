@@ -18,6 +18,12 @@ thread, so that a busy machine slows them alike; it prints the median over the r
   second, and each episode's return and beads next to the first variant's. ``--actor`` evaluates
   a DDPG run's kept actor (its ``checkpoint.pt``), so that pours are compared too; without it a
   fresh actor.
+- ``--runs RUN ...``: finished DDPG runs against the physical limit: each run's DDPG stage (wall
+  seconds of collection, learning, in-process evaluation and collector start, from its
+  ``throughput.json``) next to what its env frames cost the bare pour world (training frames plus
+  every evaluation's frames, times the wall ms of one ``envs.PourEnv`` step with random actions
+  and a reset every episode, timed here with the run's camera, size and beads, divided by the
+  cores), and their ratio. Time it on idle cores, as the runs were.
 
 Config overrides after the flags are the recipe's (e.g. ``expert.camera=third_person_7
 embedding.shipped=one_view`` for the run an ``--actor`` was trained in); the expert is recorded
@@ -27,12 +33,14 @@ Examples:
     python recipes/bench_speed.py --embedding
     python recipes/bench_speed.py --eval --rounds 2
     python recipes/bench_speed.py --eval --actor runs/ddpg_pour/default/checkpoint.pt
+    python recipes/bench_speed.py --runs runs/ddpg_pour/default
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import json
 import os
 import platform
 import statistics
@@ -40,6 +48,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # `python recipes/bench_speed.py` from a checkout without install
@@ -53,6 +62,7 @@ from atnet_rl.assets import shipped_checkpoint, shipped_ensemble  # noqa: E402
 from atnet_rl.config import load_config  # noqa: E402
 from atnet_rl.ddpg_recipe.config import DDPGConfig  # noqa: E402
 from atnet_rl.ddpg_recipe.factories import make_agent, make_envs  # noqa: E402
+from atnet_rl.ddpg_recipe.report import ddpg_stage_seconds  # noqa: E402
 from atnet_rl.ddpg_recipe.stages import (  # noqa: E402
     check_inputs,
     checkpoint_seeds,
@@ -64,6 +74,7 @@ from atnet_rl.nets import load_embedding_net  # noqa: E402
 from atnet_rl.transforms import ATNetEmbedding, FusedEmbedding  # noqa: E402
 
 CONFIG = ROOT / "recipes" / "configs" / "ddpg_pour.yaml"
+RUN_FILES = ("config.yaml", "eval.json", "throughput.json")  # what --runs reads of a run
 EVAL_SEED = 1_000_003  # the recipe's EVAL_SEED_OFFSET with seed 0: its evaluations' start poses
 
 
@@ -226,6 +237,53 @@ def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None,
         env.close()
 
 
+def bare_step_ms(image_size: int, camera: str, num_beads: int, episode_steps: int,
+                 episodes: int) -> float:
+    """Wall ms per step of the bare pour world, ``episodes`` episodes of random actions, each
+    reset included."""
+    import envs
+
+    env = envs.PourEnv(image_size=image_size, policy_camera=camera, num_beads=num_beads,
+                       max_episode_steps=episode_steps, terminate_on_failure=False)
+    rng = np.random.default_rng(0)
+    try:
+        env.reset(seed=0)  # the first reset loads the assets
+        start = time.perf_counter()
+        for episode in range(episodes):
+            env.reset(seed=episode + 1)
+            for _ in range(episode_steps):
+                env.step(rng.uniform(-1.0, 1.0, size=6).astype(np.float32))
+        return 1000 * (time.perf_counter() - start) / (episodes * episode_steps)
+    finally:
+        env.close()
+
+
+def run_frames(cfg: Any, summary: dict[str, Any]) -> int:
+    """The env frames of a finished run (its config and ``eval.json``): the training frames and
+    every evaluation's, each member's during training and the final one's (full-length
+    episodes, as the recipe's episodes are)."""
+    during = len(summary["evaluations"]) * int(summary.get("population", 1)) * cfg.eval.episodes
+    return int(summary["frames"]) + (during + cfg.eval.final_episodes) * cfg.env.max_episode_steps
+
+
+def bench_runs(runs: list[Path], episodes: int) -> None:
+    from omegaconf import OmegaConf
+
+    cores = len(os.sched_getaffinity(0))
+    print(f"runs against the bare env on {cores} cores (its step timed over {episodes} episodes)")
+    print(f"  {'run':<36} {'frames':>7} {'DDPG stage':>11} {'bare env':>9} {'ratio':>6}")
+    for run in runs:
+        cfg = OmegaConf.load(run / "config.yaml")
+        summary = json.loads((run / "eval.json").read_text())
+        times = json.loads((run / "throughput.json").read_text())
+        frames, stage = run_frames(cfg, summary), ddpg_stage_seconds(times)
+        step = bare_step_ms(cfg.env.image_size, cfg.env.policy_camera, cfg.env.num_beads,
+                            cfg.env.max_episode_steps, episodes)
+        bare = frames * step / 1000 / cores
+        print(f"  {str(run):<36} {frames:7d} {stage:9.0f} s {bare:7.0f} s {stage / bare:6.2f}"
+              f"   ({step:.2f} ms a step)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--embedding", action="store_true", help="the fused forward")
@@ -236,13 +294,23 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=40, help="--embedding: calls per round")
     parser.add_argument("--actor", type=Path, default=None,
                         help="--eval: a DDPG run's checkpoint.pt whose kept actor evaluates")
+    parser.add_argument("--runs", type=Path, nargs="+", default=None,
+                        help="finished DDPG runs against the bare env's cost of their frames")
+    parser.add_argument("--env-episodes", type=int, default=5,
+                        help="--runs: episodes to time the bare env step over")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                         help="--step, --eval: wall time, or this process's CPU time (the envs "
                              "and networks all run in it), which other work on the cores "
                              "disturbs less")
     args, overrides = parser.parse_known_args()
-    if not (args.embedding or args.step or args.eval):
-        parser.error("pick at least one of --embedding, --step, --eval")
+    if not (args.embedding or args.step or args.eval or args.runs):
+        parser.error("pick at least one of --embedding, --step, --eval, --runs")
+    for run in args.runs or []:
+        missing = [name for name in RUN_FILES if not (run / name).is_file()]
+        if missing:
+            print(f"bench_speed.py: error: {run} has no {', '.join(missing)}: not a finished "
+                  "DDPG run", file=sys.stderr)
+            sys.exit(2)
     torch.set_num_threads(1)  # the recipe's num_threads
     print(f"machine: {cpu_name()}; torch {torch.__version__}, 1 thread")
     if args.embedding:
@@ -251,6 +319,8 @@ def main() -> None:
         bench_step(overrides, args.rounds, args.steps, args.clock)
     if args.eval:
         bench_eval(overrides, args.rounds, args.actor, args.clock)
+    if args.runs:
+        bench_runs(args.runs, args.env_episodes)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,16 @@ EVALUATION_COLUMNS = ("frames", *EVALUATION_KEYS)
 LABELS = {"ATNet": "AT-Net", "TCN": "TCN"}  # EmbeddingNet.architecture -> the name in reports
 
 
+# The learner's wall time in the DDPG stage (throughput.json keys); the background process's own
+# time (eval_worker_s, collect_worker_s) overlaps it.
+DDPG_STAGE_KEYS = ("collect_s", "learning_s", "eval_s", "collector_start_s")
+
+
+def ddpg_stage_seconds(times: dict[str, float]) -> float:
+    """The DDPG stage's wall seconds from a run's ``throughput.json``."""
+    return sum(times.get(key, 0.0) for key in DDPG_STAGE_KEYS)
+
+
 def throughput(timer: StageTimer, frames: int) -> dict[str, float]:
     """Frames per second and where the DDPG time went (seconds, over all resumes); collection
     includes pushing the policy weights to the collectors, and ``collector_start_s`` is the
