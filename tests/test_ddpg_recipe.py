@@ -159,6 +159,10 @@ def check_outputs(run: Path, stdout: str) -> None:
     shapes = {tuple(v.shape) for k, v in state["learner"]["loss"].items() if k.endswith("weight")}
     assert {(16, 53), (16, 59)} <= shapes
     assert "final eval (1 episodes" in stdout and str(run / "eval.json") in stdout
+    if summary["success_rate"] == 0 and all(e["success_rate"] == 0 for e in summary["evaluations"]):
+        assert "no pour found: no episode of its 3 evaluations put 70% of the beads" in stdout
+    else:
+        assert "no pour found" not in stdout
 
 
 def test_outputs_same_seed_same_numbers_and_resume_continues_the_run(shared, tmp_path):
@@ -917,3 +921,15 @@ def test_a_run_killed_at_random_instants_of_its_checkpointing_resumes_to_the_sam
     assert not [p.name for p in run.iterdir() if p.name.startswith(".")]
     assert [p.name for p in run.glob("replay_buffer_*")] == [
         load_training_state(run / "checkpoint.pt")["replay_buffer"]]
+
+
+def test_pour_found_reads_every_members_evaluations_and_the_final_one():
+    from atnet_rl.ddpg_recipe.report import pour_found
+
+    none = {"success_rate": 0.0, "evaluations": [
+        {"success_rate": 0.0, "member0_success_rate": 0.0, "member1_success_rate": 0.0}]}
+    assert not pour_found(none)
+    assert pour_found({**none, "success_rate": 0.1})
+    other = {"success_rate": 0.0, "member0_success_rate": 0.0, "member1_success_rate": 0.2}
+    assert pour_found({**none, "evaluations": [*none["evaluations"], other]})
+    assert not pour_found({"success_rate": 0.0, "evaluations": []})

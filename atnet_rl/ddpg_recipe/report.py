@@ -155,6 +155,14 @@ def write_comparison(base: Path, runs: dict[str, dict[str, Any]], window: int) -
     return outputs
 
 
+def pour_found(summary: dict[str, Any]) -> bool:
+    """Whether any evaluation of the run (any member's, during training, or the final one) had
+    a successful pour: a run without one has not found the task, whatever its return says."""
+    rates = [value for row in summary["evaluations"] for key, value in row.items()
+             if key.endswith("success_rate")]
+    return max([summary["success_rate"], *rates]) > 0
+
+
 def print_report(result: dict[str, Any]) -> None:
     """Where the results are, the numbers, and where the time went."""
     print("\n== ddpg_pour ==")
@@ -167,6 +175,10 @@ def print_report(result: dict[str, Any]) -> None:
         print(f"  final eval ({s['episodes']} episodes, {s['actor']} actor): success rate "
               f"{s['success_rate']:.2f}, beads in target {s['mean_beads_in_target']:.2f}, "
               f"mean return {s['mean_return']:.3f}, joint distance {s['mean_joint_distance']}")
+        if not pour_found(s):
+            print(f"  no pour found: no episode of its {len(s['evaluations']) + 1} evaluations "
+                  f"put {s['success_threshold']:.0%} of the beads in the target; this seed did "
+                  "not find the task (docs/quickstart.md#troubleshooting)")
         print(f"  throughput: {t['env_frames_per_second']:.1f} env frames/s "
               f"({t['frames_per_second_with_learning']:.1f} with learning); collector start "
               f"{format_seconds(t['collector_start_s'])}, collection "
