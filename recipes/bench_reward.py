@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser.add_argument("--agent-run", default=None,
                         help="a ddpg_pour run: its last --episodes training episodes, replayed, "
                              "are the agent group")
+    parser.add_argument("--random-scenes", action="store_true",
+                        help="every group but hack in its own scene (ddpg_pour: env.layout=random, "
+                             "the path of a user's video), the reference expert in its own")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--out", default="runs/bench_reward", help="output folder")
     args = parser.parse_args(argv)
@@ -73,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
         parser.error(f"the checkpoints take different image sizes {sorted(sizes)}")
     spec = RewardCheck(tuple(args.ceilings), args.expert_seed, args.camera, args.expert_camera,
                        args.worst_case, args.steps, args.episodes, args.seed,
-                       tuple(args.windows), args.agent_run, args.out)
+                       tuple(args.windows), args.agent_run, args.out, args.random_scenes)
     return run_reward_check(spec, embeddings)
 
 

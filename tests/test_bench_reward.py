@@ -337,6 +337,26 @@ def test_a_timing_window_scores_each_episode_at_least_as_high(tmp_path):
     assert forgiving["expert"]["return_mean"] > plain["expert"]["return_mean"]
 
 
+def test_random_scenes_roll_each_group_out_in_its_own_scene_but_the_hack(tmp_path, capsys):
+    results = bench_reward.main(["--ceilings", "state", "--random-scenes", "--steps", "4",
+                                 "--episodes", "2", "--out", str(tmp_path)])
+    written = json.loads((tmp_path / "reward_check.json").read_text())
+    assert written["random_scenes"] is True
+    assert "each group but hack in its own scene" in capsys.readouterr().out
+    # the expert group in the scenes of seeds 100, 101: what a plain reset of each seed gives
+    own = [reward_episodes.rollout("expert", None, s, CAMERA, reward_check.CEILING_IMAGE_SIZE, 4)
+           for s in (100, 101)]
+    expected = [reward_check.ceiling_rewards(e, "state", reward_check.make_reward(
+        reward_check.ceiling_target("state", reward_episodes.rollout(
+            "expert", None, 10007, CAMERA, reward_check.CEILING_IMAGE_SIZE, 4)))).sum()
+        for e in own]
+    got = results["ceiling:state"]["groups"]["expert"]["returns"]
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+    in_scene = reward_episodes.rollout("expert", 10007, 100, CAMERA,
+                                       reward_check.CEILING_IMAGE_SIZE, 4)
+    assert not np.array_equal(in_scene.pixels, own[0].pixels)
+
+
 def fake_run(tmp_path: Path, episodes: list, layout: int = LAYOUT) -> Path:
     """A ddpg_pour run directory whose buffer holds ``episodes`` (bench Episodes with their
     actions): the recipe's config, the buffer entries and the checkpoint's episode log that
@@ -401,6 +421,8 @@ def test_agent_group_replays_a_runs_episodes_exactly(tmp_path):
         np.testing.assert_array_equal(again.task_state, episode.task_state)
     with pytest.raises(ValueError, match="not collected in the scene of --expert-seed 3"):
         reward_episodes.agent_episodes(str(run), 2, 3, CAMERA, SIZE, STEPS)
+    with pytest.raises(ValueError, match=r"not collected in random scenes \(--random-scenes\)"):
+        reward_episodes.agent_episodes(str(run), 2, None, CAMERA, SIZE, STEPS)
     with pytest.raises(ValueError, match="7 complete episodes of 16 steps, 8 asked for"):
         reward_episodes.agent_episodes(str(run), 8, LAYOUT, CAMERA, SIZE, STEPS)
 

@@ -29,7 +29,11 @@ the ``expert`` group's pours, rendered from both) is printed beside its scores; 
 which moment is nearest, so the returns, the agent's among them, say whether the distance
 across views still ranks the pour first. The groups, ``--episodes`` each, all in the
 reference's scene (``layout_seed=--expert-seed``) from their own start poses, are those of
-:mod:`atnet_rl.evaluation.reward_episodes`.
+:mod:`atnet_rl.evaluation.reward_episodes`. ``--random-scenes`` rolls every group but ``hack``
+out in its own seed's scene instead (robot base and target cup drawn per episode, the recipe's
+``env.layout=random``, the path of a user's video): the reward check across scenes, against the
+reference in its own; the ``agent`` group then comes from a run of ``env.layout=random``, and
+``hack`` stays in the reference's scene, where its poses are defined.
 
 Per scorer it prints the groups' mean return (+- sample std) and beads poured, and checks the
 targets of the reward issue (:mod:`atnet_rl.evaluation.reward_stats`), each with a PASS/FAIL
@@ -242,6 +246,7 @@ class RewardCheck:
     windows: tuple[int, ...] = (0,)
     agent_run: str | None = None
     out: str = "runs/bench_reward"
+    random_scenes: bool = False
 
 
 def run_reward_check(spec: RewardCheck, embeddings: dict[str, ATNetEmbedding]) -> dict[str, dict]:
@@ -256,18 +261,19 @@ def run_reward_check(spec: RewardCheck, embeddings: dict[str, ATNetEmbedding]) -
 
     reference = rollout("expert", None, spec.expert_seed, spec.camera, image_size, spec.steps,
                         filmed_by=filmed_by)
+    scene = None if spec.random_scenes else spec.expert_seed  # the groups' (None: their own)
     seeds = spec.seed * 1000 + 100 + np.arange(spec.episodes)
     runs = [(g, int(s)) for g in GROUPS if g != "hack" for s in seeds]
     by_group: dict[str, list[Episode]] = {g: [] for g in GROUPS}
     for g, s in tqdm(runs, desc="rollouts", unit="episode"):
-        by_group[g].append(rollout(g, spec.expert_seed, s, spec.camera, image_size, spec.steps,
+        by_group[g].append(rollout(g, scene, s, spec.camera, image_size, spec.steps,
                                    filmed_by=filmed_by if g == "expert" else None))
     by_group["hack"] = hack_episodes(reference, spec.expert_seed, int(seeds[0]), spec.episodes,
                                      spec.camera, image_size, spec.steps)
     groups = GROUPS
     if spec.agent_run is not None:
         groups = (*GROUPS, AGENT_GROUP)
-        by_group[AGENT_GROUP] = agent_episodes(spec.agent_run, spec.episodes, spec.expert_seed,
+        by_group[AGENT_GROUP] = agent_episodes(spec.agent_run, spec.episodes, scene,
                                                spec.camera, image_size, spec.steps)
     episodes = [e for g in groups for e in by_group[g]]
     beads = np.array([e.beads for e in episodes]).reshape(len(groups), spec.episodes)
@@ -297,8 +303,9 @@ def run_reward_check(spec: RewardCheck, embeddings: dict[str, ATNetEmbedding]) -
     print(f"\nreference expert: seed {spec.expert_seed}, filmed from {filmed_by or spec.camera}"
           + (f" (the agent's camera: {spec.camera})" if filmed_by else "")
           + f", {reference.beads:.0%} "
-          f"beads; {spec.episodes} episodes per group of {spec.steps} steps; hack seeds "
-          f"{[e.seed for e in by_group['hack']]}")
+          f"beads; {spec.episodes} episodes per group of {spec.steps} steps"
+          + (", each group but hack in its own scene" if spec.random_scenes else "")
+          + f"; hack seeds {[e.seed for e in by_group['hack']]}")
     results: dict[str, dict] = {}
     fig = Figure(figsize=(6 * len(scorers), 4))
     axes = fig.subplots(1, len(scorers), squeeze=False)[0]
@@ -332,7 +339,7 @@ def run_reward_check(spec: RewardCheck, embeddings: dict[str, ATNetEmbedding]) -
             "success_threshold": SUCCESS, "reference_beads": reference.beads,
             "targets": {k: {"target": v, "op": op} for k, (v, op) in TARGETS.items()},
             "hack_seeds": [e.seed for e in by_group["hack"]],
-            "agent_run": spec.agent_run,
+            "agent_run": spec.agent_run, "random_scenes": spec.random_scenes,
             "beads": {g: beads[k].tolist() for k, g in enumerate(groups)}}
     (out / "reward_check.json").write_text(json.dumps({**meta, "scorers": results}, indent=2))
     print(f"\nwrote {out / 'reward_check.json'} and {out / 'reward_check.png'}")

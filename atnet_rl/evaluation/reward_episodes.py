@@ -132,10 +132,11 @@ def rollout(group: str, layout_seed: int | None, policy_seed: int, camera: str, 
                    int(policy_seed), None if filmed is None else np.stack(filmed))
 
 
-def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image_size: int,
-                   steps: int) -> list[Episode]:
+def agent_episodes(run: str, episodes: int, layout_seed: int | None, camera: str,
+                   image_size: int, steps: int) -> list[Episode]:
     """The ``agent`` group: the last ``episodes`` complete training episodes of ``run``, replayed
-    in the scene of ``layout_seed`` (which must be the run's).
+    in the scene of ``layout_seed`` (which must be the run's; ``None``: each episode's own, a run
+    of ``env.layout=random``).
 
     Raises:
         ValueError: the run was collected in another scene, with other episode lengths, or holds
@@ -144,8 +145,10 @@ def agent_episodes(run: str, episodes: int, layout_seed: int, camera: str, image
     cfg, found = run_episodes(run)
     scene = expert_scene_seed(cfg.env.layout, cfg.expert.video, cfg.expert.seed)
     if scene != layout_seed:
-        raise ValueError(f"{run} was not collected in the scene of --expert-seed {layout_seed} "
-                         f"(env.layout={cfg.env.layout}, its scene's seed {scene})")
+        where = ("in random scenes (--random-scenes)" if layout_seed is None
+                 else f"in the scene of --expert-seed {layout_seed}")
+        raise ValueError(f"{run} was not collected {where} (env.layout={cfg.env.layout}, its "
+                         f"scene's seed {scene})")
     found = [e for e in found if len(e.actions) == steps]
     if len(found) < episodes:
         raise ValueError(f"{run} holds {len(found)} complete episodes of {steps} steps, "
