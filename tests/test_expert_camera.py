@@ -144,36 +144,42 @@ def test_bench_reward_across_views_end_to_end(tmp_path, capsys):
     assert "--expert-camera 'nowhere' is not a camera" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(("overrides", "multi"), [
-    ([], False),
-    (["expert.camera=third_person_0"], False),  # the policy camera itself
-    (["expert.camera=third_person_7"], True),
-    (["expert.camera=unseen_4", "embedding.shipped=one_view"], False),
-    (["embedding.shipped=multi_view"], True),
-    (["expert.video=mine.mp4", "env.layout=random"], True),
+@pytest.mark.parametrize(("overrides", "shipped"), [
+    ([], "one_view"),
+    (["expert.camera=third_person_0"], "one_view"),  # the policy camera itself
+    (["expert.camera=third_person_7"], "multi_view"),
+    (["expert.camera=unseen_4", "embedding.shipped=one_view"], "one_view"),
+    (["embedding.shipped=multi_view"], "multi_view"),
+    (["expert.video=runs/demo", "env.layout=expert"], "multi_view"),  # a demo of its own scene
+    (["expert.video=mine.mp4", "env.layout=random"], "multi_scene"),
+    (["env.layout=random"], "multi_scene"),
+    (["env.layout=random", "embedding.shipped=multi_view"], "multi_view"),
 ])
-def test_an_expert_filmed_elsewhere_starts_from_the_multi_view_embeddings(overrides, multi):
+def test_an_expert_filmed_elsewhere_starts_from_the_multi_view_embeddings(overrides, shipped):
     from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
     from atnet_rl.ddpg_recipe.stages import embedding_source, ensemble_sources
 
     cfg = load_config(CONFIG, overrides, schema=DDPGConfig)
-    assert embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi)
-    assert ensemble_sources(cfg) == shipped_ensemble(multi)
+    assert embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", shipped)
+    assert ensemble_sources(cfg) == shipped_ensemble(shipped)
+    assert all(path.is_file() for path in ensemble_sources(cfg))
 
 
-def test_the_multi_view_embeddings_fit_the_default_env():
+@pytest.mark.parametrize(("override", "suffix"), [("expert.camera=unseen_1", "_mv3.pt"),
+                                                  ("env.layout=random", "_mv3s.pt")])
+def test_the_multi_view_embeddings_fit_the_default_env(override, suffix):
     import envs
     from atnet_rl.assets import shipped_checkpoint
     from atnet_rl.ddpg_recipe.stages import embedding_source, ensemble_sources
     from atnet_rl.nets import load_embedding_net
     from atnet_rl.nets.checkpoint import read_checkpoint
 
-    cfg = load_config(CONFIG, ["expert.camera=unseen_1"], schema=DDPGConfig)
+    cfg = load_config(CONFIG, [override], schema=DDPGConfig)
     check_inputs(cfg, ["atnet"])  # image size, policy camera and drawing of all three
     paths = [embedding_source(cfg, "atnet"), *ensemble_sources(cfg)]
     one_view = read_checkpoint(shipped_checkpoint("atnet"))
     for path in paths:
-        assert "_mv3" in path.name and path.stat().st_size < 8 * 2**20
+        assert path.name.endswith(suffix) and path.stat().st_size < 8 * 2**20
         checkpoint = read_checkpoint(path)
         assert load_embedding_net(checkpoint).image_size == 64
         assert set(envs.SEEN_CAMERAS) <= set(checkpoint["cameras"])
@@ -184,5 +190,6 @@ def test_the_multi_view_embeddings_fit_the_default_env():
 
 def test_an_unknown_shipped_set_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"embedding.shipped must be one of \['auto', "
-                                          r"'one_view', 'multi_view'\], got 'both'"):
+                                          r"'one_view', 'multi_view', 'multi_scene'\], got "
+                                          r"'both'"):
         check_inputs(config(tmp_path, "embedding.shipped=both"), ["atnet"])

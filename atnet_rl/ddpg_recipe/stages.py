@@ -170,15 +170,21 @@ def embedding_source(cfg: DDPGConfig, architecture: str) -> Path | None:
     given = cfg.embedding.checkpoints[architecture]
     if given is not None:
         return Path(given)
-    return None if cfg.embedding.train else shipped_checkpoint(architecture, multi_view(cfg))
+    return None if cfg.embedding.train else shipped_checkpoint(architecture, shipped_set(cfg))
 
 
-def multi_view(cfg: DDPGConfig) -> bool:
-    """Whether the run starts from the shipped multi-view embeddings (``embedding.shipped``):
-    ``auto`` takes them when the expert is filmed from another camera than the agent's."""
+def shipped_set(cfg: DDPGConfig) -> str:
+    """Which shipped embeddings the run starts from (``embedding.shipped``, a name of
+    :data:`atnet_rl.assets.SHIPPED_SETS`): ``auto`` takes the multi-scene ones when the agent's
+    scenes are not the expert's (``env.layout=random``), else the multi-view ones when the
+    expert is filmed from another camera than the agent's (or is the user's video), else the
+    one-view ones."""
     if cfg.embedding.shipped != "auto":
-        return cfg.embedding.shipped == "multi_view"
-    return cfg.expert.video is not None or expert_camera(cfg) != cfg.env.policy_camera
+        return str(cfg.embedding.shipped)
+    if cfg.env.layout == "random":
+        return "multi_scene"
+    elsewhere = cfg.expert.video is not None or expert_camera(cfg) != cfg.env.policy_camera
+    return "multi_view" if elsewhere else "one_view"
 
 
 def ensure_demos(cfg: DDPGConfig) -> Path:
@@ -260,8 +266,8 @@ def ensemble_sources(cfg: DDPGConfig) -> list[Path]:
         return [Path(p) for p in cfg.reward.ensemble]
     shipped = (cfg.reward.source == "embedding" and not cfg.compare
                and cfg.embedding.architecture == "atnet"
-               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", multi_view(cfg)))
-    return shipped_ensemble(multi_view(cfg)) if shipped else []
+               and embedding_source(cfg, "atnet") == shipped_checkpoint("atnet", shipped_set(cfg)))
+    return shipped_ensemble(shipped_set(cfg)) if shipped else []
 
 
 def check_reward_ensemble(cfg: DDPGConfig, own: Sequence[Path | None] = ()) -> None:

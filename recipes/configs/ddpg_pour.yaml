@@ -78,8 +78,10 @@ embedding:
   shipped: auto             # which shipped embeddings (the run's and the reward ensemble's) a run without
                             # embedding.checkpoints starts from: one_view (trained on demos seen by one
                             # third-person camera each) | multi_view (those fine-tuned on the same episodes
-                            # seen by three) | auto: multi_view when the expert is filmed from another camera
-                            # than the agent's (expert.camera, or your expert.video), one_view otherwise
+                            # seen by three) | multi_scene (those fine-tuned with the successful demos of
+                            # one time step as positives, whatever their scene) | auto: multi_scene with
+                            # env.layout=random, else multi_view when the expert is filmed from another
+                            # camera than the agent's (expert.camera, or your expert.video), else one_view
 
 expert:
   video: null               # your own expert video (file or demo dir); null: record one. A demo dir whose
