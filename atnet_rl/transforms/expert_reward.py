@@ -167,17 +167,6 @@ class ExpertAlignmentReward(Transform):
             raise ValueError("normalize=True: the expert's frames are all identical")
         return step
 
-    def set_expert(self, expert: torch.Tensor) -> None:
-        """Replaces the expert trajectory (same ``[T, D]`` shape), and with ``normalize`` its
-        step distance: for an embedding network that changed (the DDPG recipe's ``refresh``)."""
-        expert = torch.as_tensor(expert).detach().to(self.expert)
-        if expert.shape != self.expert.shape or not torch.isfinite(expert).all():
-            raise ValueError(f"the new expert must be a finite {tuple(self.expert.shape)} "
-                             f"tensor; got {tuple(expert.shape)}")
-        self.expert.copy_(expert)
-        if self.normalize:
-            self.expert_step_distance.copy_(self._step_distance(self.expert))
-
     @classmethod
     def from_frames(
         cls, frames: torch.Tensor | np.ndarray, embedding: ATNetEmbedding, **kwargs
