@@ -98,18 +98,23 @@ def net():
     return ATNet(backbone="small", image_size=32).eval()
 
 
-@pytest.mark.parametrize(("time_feature", "width"), [(True, 45), (False, 44)])
-def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, width):
+def checked_rollout(net, **env_kwargs):
+    """A 4-step rollout of a small pour env with the joints reward of an all-zero expert, after
+    TorchRL's spec check."""
     video = ExpertVideo(np.zeros((5, 32, 32, 3), np.uint8), np.zeros((5, 6)), envs.__path__[0])
     target = alignment_target("joints", video)
     env = make_pour_env(ATNetEmbedding(net), target, image_size=32, policy_camera="third_person_0",
-                        num_beads=4, max_episode_steps=4, layout_seed=5, seed=3,
-                        time_feature=time_feature)
+                        num_beads=4, max_episode_steps=4, seed=3, **env_kwargs)
     try:
         check_env_specs(env)
-        rollout = env.rollout(4)
+        return env.rollout(4)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize(("time_feature", "width"), [(True, 45), (False, 44)])
+def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, width):
+    rollout = checked_rollout(net, layout_seed=5, time_feature=time_feature)
     assert rollout["observation"].shape == (4, width)
     assert state_keys(time_feature)[-1] == ("time_feature" if time_feature else "joint_vel")
     assert state_keys(time_feature, "task_state")[:3] == ("joint_pos", "joint_vel", "task_state")
@@ -122,16 +127,7 @@ def test_pour_env_specs_with_and_without_the_time_feature(net, time_feature, wid
 
 
 def test_target_cup_puts_the_task_states_offset_after_the_embedding(net):
-    video = ExpertVideo(np.zeros((5, 32, 32, 3), np.uint8), np.zeros((5, 6)), envs.__path__[0])
-    target = alignment_target("joints", video)
-    env = make_pour_env(ATNetEmbedding(net), target, image_size=32, policy_camera="third_person_0",
-                        num_beads=4, max_episode_steps=4, layout_seed=None, seed=3,
-                        target_cup=True)
-    try:
-        check_env_specs(env)
-        rollout = env.rollout(4)
-    finally:
-        env.close()
+    rollout = checked_rollout(net, layout_seed=None, target_cup=True)
     assert rollout["observation"].shape == (4, 47)
     dim = net.embedding_dim
     offset = rollout["observation"][:, dim + 12:dim + 14]  # after embedding, joint_pos, joint_vel
