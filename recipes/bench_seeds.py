@@ -137,11 +137,22 @@ def markdown_table(runs: Sequence[SeedRun], target: float) -> str:
         minutes, seconds = divmod(round(r.ddpg_seconds), 60)
         lines.append(f"| {Path(r.run).name} | {r.seed} | {r.frames} | {per_eval} | {first} | "
                      f"{final} | {r.actor} | {minutes} min {seconds:02d} s |")
-    met = [r.seed for r in runs if r.met]
+    labels = curve_labels(runs)
+    met = [label.removeprefix("seed ") for label, r in zip(labels, runs, strict=True) if r.met]
+    what = "seeds" if labels[0].startswith("seed ") else "runs"
     lines.append("")
     lines.append(f"Target (final success rate >= {target:g}): met on {len(met)} of {len(runs)} "
-                 f"seeds" + (f" ({', '.join(map(str, met))})" if met else "") + ".")
+                 f"{what}" + (f" ({', '.join(met)})" if met else "") + ".")
     return "\n".join(lines) + "\n"
+
+
+def curve_labels(runs: Sequence[SeedRun]) -> list[str]:
+    """One figure label per run: its seed, or its run name and seed where runs of other settings
+    share a seed (``--runs`` of several settings), so that no curve hides another."""
+    seeds = [r.seed for r in runs]
+    if len(set(seeds)) == len(seeds):
+        return [f"seed {seed}" for seed in seeds]
+    return [f"{Path(r.run).name} (seed {r.seed})" for r in runs]
 
 
 def recipe_overrides(seed: int, name: str, overrides: Sequence[str]) -> list[str]:
@@ -220,9 +231,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     with atomic_open(out / "seeds.md") as file:
         file.write(table)
     write_json(out / "seeds.json", [asdict(r) for r in runs])
+    labels = curve_labels(runs)
     figure = viz.seed_curves_figure(
-        {f"seed {r.seed}": r.evaluations for r in runs},
-        {f"seed {r.seed}": (r.frames, r.successes / r.episodes, r.mean_beads) for r in runs},
+        {label: r.evaluations for label, r in zip(labels, runs, strict=True)},
+        {label: (r.frames, r.successes / r.episodes, r.mean_beads)
+         for label, r in zip(labels, runs, strict=True)},
         out / "seeds.png", target=args.target,
         title=f"{args.name}: evaluations during training; star: kept actor, held-out poses")
     print(f"figure: {figure}")

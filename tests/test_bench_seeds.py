@@ -87,6 +87,17 @@ def test_the_table_and_outputs_say_on_how_many_seeds_the_target_was_met(tmp_path
     assert (out / "seeds.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_runs_of_other_settings_on_one_seed_are_told_apart(tmp_path):
+    a = write_run(tmp_path / "x7", 0, [1.0] * 4, [row(2000, 1.0, 1.0)])
+    b = write_run(tmp_path / "user", 0, [0.0] * 4, [row(2000, 0.0, 0.0)])
+    runs = [bench_seeds.summarize_run(r, target=0.8) for r in (a, b)]
+    assert bench_seeds.curve_labels(runs) == ["x7 (seed 0)", "user (seed 0)"]
+    assert bench_seeds.curve_labels(runs[:1]) == ["seed 0"]
+    table = bench_seeds.markdown_table(runs, target=0.8)
+    assert table.splitlines()[-1] == ("Target (final success rate >= 0.8): met on 1 of 2 runs "
+                                      "(x7 (seed 0)).")
+
+
 def test_an_unfinished_run_is_named(tmp_path):
     (tmp_path / "half").mkdir()
     (tmp_path / "half" / "config.yaml").write_text("seed: 0\n")
