@@ -12,11 +12,13 @@ import json
 import os
 import pickle
 import random
+import runpy
 import shutil
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +44,7 @@ from atnet_rl.agents.agent_demos import (
 )
 from atnet_rl.agents.embedding_checks import EmbeddingMismatchError
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, load_config
+from atnet_rl.config import ConfigError, load_config, run_cli
 from atnet_rl.data import MultiViewVideos, write_demo
 from atnet_rl.ddpg_recipe.config import DDPGConfig
 from atnet_rl.ddpg_recipe.factories import total_updates
@@ -84,6 +86,7 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
         f"collector.init_random_frames={STEPS}", "buffer.batch_size=8", "buffer.capacity=500",
         "network.hidden_sizes=[16,16]", "exploration.annealing_frames=100", "population.size=1",
         f"eval.every_frames={2 * STEPS}", "eval.episodes=2", "eval.final_episodes=1",
+        "eval.background=false",  # a second process costs seconds: only where it is the test
         "logger.use_wandb=false", f"run.checkpoint_every_frames={2 * STEPS}",
         f"run.root={run_root}", f"demos.root={shared}/demos", f"embedding.output_root={shared}/emb",
         *extra,
@@ -255,14 +258,16 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
     learner's process. A run killed after a checkpoint that holds an evaluation still under way
     evaluates it again on resuming and ends with the uninterrupted run's numbers."""
     frames = (f"collector.total_frames={10 * STEPS}", "reward.source=joints")
-    run_recipe(*tiny(shared, tmp_path, "run.name=inline", *frames, "eval.background=false"))
+    run_recipe(*tiny(shared, tmp_path, "run.name=inline", *frames))
     inline = json.loads((tmp_path / "inline" / "eval.json").read_text())
     assert [e["frames"] for e in inline["evaluations"]] == [2 * STEPS * k for k in range(1, 6)]
     assert json.loads((tmp_path / "inline" / "throughput.json").read_text())[
         "eval_worker_s"] == 0.0
 
     run = tmp_path / "killed"
-    command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed", *frames)]
+    background = (*frames, "eval.background=true")
+    command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed",
+                                                  *background)]
     env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
     process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
@@ -282,19 +287,18 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
     assert [e["frames"] for e in stored["progress"]["evaluations"]] == list(
         range(2 * STEPS, due["frames"], 2 * STEPS))
 
-    refused = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *frames,
-                               "eval.background=false"), check=False)
+    refused = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *frames), check=False)
     assert refused.returncode != 0 and "resume with eval.background=true" in refused.stderr
 
     # a budget that ends at the checkpoint keeps the evaluation that was under way, and so
     # does the checkpoint
     run_recipe(*tiny(shared, tmp_path, "run.name=killed", "reward.source=joints",
-                     f"collector.total_frames={due['frames']}"))
+                     "eval.background=true", f"collector.total_frames={due['frames']}"))
     ended = json.loads((run / "eval.json").read_text())["evaluations"]
     assert ended == inline["evaluations"][:len(ended)] and ended[-1]["frames"] == due["frames"]
     assert load_training_state(run / "checkpoint.pt")["pending_evaluation"] is None
 
-    out = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *frames))
+    out = run_recipe(*tiny(shared, tmp_path, "run.name=killed", *background))
     assert f"resuming from {run / 'checkpoint.pt'} at {due['frames']} frames" in out.stdout
     assert eval_numbers(run) == eval_numbers(tmp_path / "inline")
     assert load_training_state(run / "checkpoint.pt")["pending_evaluation"] is None
@@ -827,21 +831,46 @@ BAD_INPUTS = [  # (overrides, what the one error line says); {in} is the folder 
 ]
 
 
+# Refused in a fresh process as a user meets them: the pickled payloads (that nothing runs them
+# is a claim about the process) and one value; the others in this process, the same code path
+# (run_cli around the recipe's main) without the interpreter's start.
+IN_A_PROCESS = {"seed=-1", "embedding.checkpoints.atnet={in}/payload.pt", "run.name=planted"}
+
+
+def refusal(tmp_path: Path, overrides: list[str], capsys, monkeypatch) -> tuple[int, str, str]:
+    """The recipe's exit status and stderr for ``overrides`` (``{in}``: ``tmp_path / "in"``, of
+    :func:`bad_files`), and that folder; in a subprocess where :data:`IN_A_PROCESS` says so."""
+    folder = tmp_path / "in"
+    argv = tiny(tmp_path / "shared", folder / "runs",
+                *[o.replace("{in}", str(folder)) for o in overrides])
+    if " ".join(overrides) in IN_A_PROCESS:
+        refused = run_recipe(*argv, check=False)
+        return refused.returncode, refused.stderr, str(folder)
+    recipe = runpy.run_path(str(RECIPE))
+    monkeypatch.setattr(sys, "argv", [str(RECIPE), *argv])
+    monkeypatch.chdir(ROOT)
+    capsys.readouterr()
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(SystemExit) as stopped:
+        warnings.simplefilter("always")
+        run_cli(recipe["main"], argv, recipe["__doc__"], CONFIG.relative_to(ROOT))
+    stderr = capsys.readouterr().err + "".join(f"{w.message}\n" for w in caught)
+    return stopped.value.code, stderr, str(folder)
+
+
 @pytest.mark.parametrize(("overrides", "message"), BAD_INPUTS,
                          ids=[" ".join(o) for o, _ in BAD_INPUTS])
-def test_a_bad_input_is_one_error_line_before_anything_is_written(tmp_path, overrides, message):
-    folder = tmp_path / "in"
-    bad_files(folder)
+def test_a_bad_input_is_one_error_line_before_anything_is_written(tmp_path, overrides, message,
+                                                                  capsys, monkeypatch):
+    bad_files(tmp_path / "in")
     before = snapshot(tmp_path)
-    overrides = [o.replace("{in}", str(folder)) for o in overrides]
-    refused = run_recipe(*tiny(tmp_path / "shared", folder / "runs", *overrides), check=False)
-    errors = [line for line in refused.stderr.splitlines() if "error" in line.lower()]
-    assert refused.returncode == 2, refused.stderr[-3000:]
+    code, stderr, folder = refusal(tmp_path, overrides, capsys, monkeypatch)
+    errors = [line for line in stderr.splitlines() if "error" in line.lower()]
+    assert code == 2, stderr[-3000:]
     assert errors == [f"ddpg_pour.py: error: {errors[0].split(': error: ', 1)[1]}"]
-    assert message.replace("{in}", str(folder)) in errors[0] and refused.stderr.endswith("\n")
-    assert "Traceback" not in refused.stderr and "weights_only=False" not in refused.stderr
+    assert message.replace("{in}", folder) in errors[0] and stderr.endswith("\n")
+    assert "Traceback" not in stderr and "weights_only=False" not in stderr
     assert snapshot(tmp_path) == before  # no run, demo, expert or embedding was written
-    assert not (folder / "ran").exists()  # the pickled payload never ran
+    assert not (tmp_path / "in" / "ran").exists()  # the pickled payload never ran
 
 
 def test_a_planted_pickle_in_a_run_directory_stops_the_resume_and_never_runs(shared, tmp_path):
@@ -891,7 +920,7 @@ def test_a_run_killed_at_random_instants_of_its_checkpointing_resumes_to_the_sam
         shared, tmp_path):
     """SIGKILL while a checkpoint is being written (its buffer directory or its file), then
     start again: the run ends as the uninterrupted one, and what the kills left is gone."""
-    budget = ("reward.source=joints", "eval.every_frames=0", "eval.background=false",
+    budget = ("reward.source=joints", "eval.every_frames=0",
               f"collector.total_frames={8 * STEPS}", f"run.checkpoint_every_frames={STEPS}")
     run_recipe(*tiny(shared, tmp_path, "run.name=whole", *budget))
     run = tmp_path / "killed"
