@@ -2,10 +2,10 @@
 numbers), the bare env's step on a real pour world, its refusal of what is not a finished run."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+from forked import zygote
 from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,12 +50,11 @@ def test_runs_prints_the_ratio_and_refuses_an_unfinished_run(tmp_path):
     run = write_run(tmp_path / "done")
     (tmp_path / "half").mkdir()
     script = str(ROOT / "recipes" / "bench_speed.py")
-    done = subprocess.run([sys.executable, script, "--runs", str(run), "--env-episodes", "1"],
-                          capture_output=True, text=True, check=True)
+    done = zygote().run([script, "--runs", run, "--env-episodes", "1"])
+    assert done.returncode == 0, done.stderr
     line = next(row for row in done.stdout.splitlines() if str(run) in row)
     assert f" {100 + 16 * 5} " in line and "17 s" in line and "ms a step" in line
-    half = subprocess.run([sys.executable, script, "--runs", str(tmp_path / "half")],
-                          capture_output=True, text=True)
+    half = zygote().run([script, "--runs", tmp_path / "half"])
     assert half.returncode == 2 and half.stdout == ""
     assert half.stderr.strip() == (
         f"bench_speed.py: error: {tmp_path / 'half'} has no config.yaml, eval.json, "
@@ -63,6 +62,5 @@ def test_runs_prints_the_ratio_and_refuses_an_unfinished_run(tmp_path):
 
 
 def test_no_lever_is_a_usage_error():
-    got = subprocess.run([sys.executable, str(ROOT / "recipes" / "bench_speed.py")],
-                         capture_output=True, text=True)
+    got = zygote().run([ROOT / "recipes" / "bench_speed.py"])
     assert got.returncode == 2 and "pick at least one of" in got.stderr

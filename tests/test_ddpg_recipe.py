@@ -12,19 +12,18 @@ import json
 import os
 import pickle
 import random
-import runpy
 import shutil
 import signal
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from conftest import Payload
+from forked import ENV, Finished, zygote
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
@@ -44,7 +43,7 @@ from atnet_rl.agents.agent_demos import (
 )
 from atnet_rl.agents.embedding_checks import EmbeddingMismatchError
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble
-from atnet_rl.config import ConfigError, load_config, run_cli
+from atnet_rl.config import ConfigError, load_config
 from atnet_rl.data import MultiViewVideos, write_demo
 from atnet_rl.ddpg_recipe.config import DDPGConfig
 from atnet_rl.ddpg_recipe.factories import total_updates
@@ -93,11 +92,15 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
     ]  # fmt: skip
 
 
-def run_recipe(*overrides: str, check: bool = True) -> subprocess.CompletedProcess:
-    """The recipe as a user runs it; with ``check``, it must succeed."""
-    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
-    result = subprocess.run([sys.executable, str(RECIPE), *overrides], capture_output=True,
-                            text=True, env=env, cwd=ROOT, timeout=600)
+def run_recipe(*overrides: str, check: bool = True, fresh: bool = False) -> Finished:
+    """The recipe as a user runs it, in a process of its own: forked from the zygote
+    (``tests/forked.py``), or with ``fresh`` a new interpreter; with ``check``, it must
+    succeed."""
+    if fresh:
+        result = subprocess.run([sys.executable, str(RECIPE), *overrides], capture_output=True,
+                                text=True, env=ENV, cwd=ROOT, timeout=600)
+    else:
+        result = zygote().run([RECIPE, *overrides], cwd=ROOT)
     assert not check or result.returncode == 0, result.stderr[-3000:]
     return result
 
@@ -266,11 +269,8 @@ def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resub
 
     run = tmp_path / "killed"
     background = (*frames, "eval.background=true")
-    command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed",
-                                                  *background)]
-    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
-    process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    process = zygote().start([RECIPE, *tiny(shared, tmp_path, "run.name=killed", *background)],
+                             cwd=ROOT)
     deadline = time.monotonic() + 300
     while not (run / "checkpoint.pt").is_file() and process.poll() is None \
             and time.monotonic() < deadline:
@@ -411,8 +411,7 @@ def checked(tmp_path: Path, *extra: str):
 ])
 def test_the_key_value_recipes_answer_help(recipe, config):
     path = ROOT / "recipes" / f"{recipe}.py"
-    helped = subprocess.run([sys.executable, str(path), "--help"], capture_output=True,
-                            text=True, cwd=ROOT, timeout=120)
+    helped = zygote().run([path, "--help"], cwd=ROOT, timeout=120)
     summary = ast.get_docstring(ast.parse(path.read_text())).splitlines()[0]
     assert helped.returncode == 0, helped.stderr[-2000:]
     assert helped.stdout.startswith(summary + "\n")
@@ -422,10 +421,8 @@ def test_the_key_value_recipes_answer_help(recipe, config):
 
 
 def test_record_agent_demos_refuses_a_missing_run_in_one_line(tmp_path):
-    refused = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "record_agent_demos.py"), str(tmp_path / "none"),
-         "--dataset", str(tmp_path / "data")], capture_output=True, text=True, cwd=ROOT,
-        timeout=120)
+    refused = zygote().run([ROOT / "recipes" / "record_agent_demos.py", tmp_path / "none",
+                            "--dataset", tmp_path / "data"], cwd=ROOT, timeout=120)
     assert refused.returncode == 2
     assert refused.stderr.splitlines()[-1] == (
         f"record_agent_demos.py: error: {tmp_path / 'none'} holds no config.yaml: not a "
@@ -831,46 +828,28 @@ BAD_INPUTS = [  # (overrides, what the one error line says); {in} is the folder 
 ]
 
 
-# Refused in a fresh process as a user meets them: the pickled payloads (that nothing runs them
-# is a claim about the process) and one value; the others in this process, the same code path
-# (run_cli around the recipe's main) without the interpreter's start.
-IN_A_PROCESS = {"seed=-1", "embedding.checkpoints.atnet={in}/payload.pt", "run.name=planted"}
-
-
-def refusal(tmp_path: Path, overrides: list[str], capsys, monkeypatch) -> tuple[int, str, str]:
-    """The recipe's exit status and stderr for ``overrides`` (``{in}``: ``tmp_path / "in"``, of
-    :func:`bad_files`), and that folder; in a subprocess where :data:`IN_A_PROCESS` says so."""
-    folder = tmp_path / "in"
-    argv = tiny(tmp_path / "shared", folder / "runs",
-                *[o.replace("{in}", str(folder)) for o in overrides])
-    if " ".join(overrides) in IN_A_PROCESS:
-        refused = run_recipe(*argv, check=False)
-        return refused.returncode, refused.stderr, str(folder)
-    recipe = runpy.run_path(str(RECIPE))
-    monkeypatch.setattr(sys, "argv", [str(RECIPE), *argv])
-    monkeypatch.chdir(ROOT)
-    capsys.readouterr()
-    with warnings.catch_warnings(record=True) as caught, pytest.raises(SystemExit) as stopped:
-        warnings.simplefilter("always")
-        run_cli(recipe["main"], argv, recipe["__doc__"], CONFIG.relative_to(ROOT))
-    stderr = capsys.readouterr().err + "".join(f"{w.message}\n" for w in caught)
-    return stopped.value.code, stderr, str(folder)
+# Refused by a fresh interpreter, not a fork: a planted pickle that nothing runs is a claim about
+# the process, and one value checks the exit status a shell sees.
+FRESH = {"seed=-1", "embedding.checkpoints.atnet={in}/payload.pt", "run.name=planted"}
 
 
 @pytest.mark.parametrize(("overrides", "message"), BAD_INPUTS,
                          ids=[" ".join(o) for o, _ in BAD_INPUTS])
-def test_a_bad_input_is_one_error_line_before_anything_is_written(tmp_path, overrides, message,
-                                                                  capsys, monkeypatch):
-    bad_files(tmp_path / "in")
+def test_a_bad_input_is_one_error_line_before_anything_is_written(tmp_path, overrides, message):
+    folder = tmp_path / "in"
+    bad_files(folder)
     before = snapshot(tmp_path)
-    code, stderr, folder = refusal(tmp_path, overrides, capsys, monkeypatch)
-    errors = [line for line in stderr.splitlines() if "error" in line.lower()]
-    assert code == 2, stderr[-3000:]
+    fresh = " ".join(overrides) in FRESH
+    overrides = [o.replace("{in}", str(folder)) for o in overrides]
+    refused = run_recipe(*tiny(tmp_path / "shared", folder / "runs", *overrides), check=False,
+                         fresh=fresh)
+    errors = [line for line in refused.stderr.splitlines() if "error" in line.lower()]
+    assert refused.returncode == 2, refused.stderr[-3000:]
     assert errors == [f"ddpg_pour.py: error: {errors[0].split(': error: ', 1)[1]}"]
-    assert message.replace("{in}", folder) in errors[0] and stderr.endswith("\n")
-    assert "Traceback" not in stderr and "weights_only=False" not in stderr
+    assert message.replace("{in}", str(folder)) in errors[0] and refused.stderr.endswith("\n")
+    assert "Traceback" not in refused.stderr and "weights_only=False" not in refused.stderr
     assert snapshot(tmp_path) == before  # no run, demo, expert or embedding was written
-    assert not (tmp_path / "in" / "ran").exists()  # the pickled payload never ran
+    assert not (folder / "ran").exists()  # the pickled payload never ran
 
 
 def test_a_planted_pickle_in_a_run_directory_stops_the_resume_and_never_runs(shared, tmp_path):
@@ -924,26 +903,22 @@ def test_a_run_killed_at_random_instants_of_its_checkpointing_resumes_to_the_sam
               f"collector.total_frames={8 * STEPS}", f"run.checkpoint_every_frames={STEPS}")
     run_recipe(*tiny(shared, tmp_path, "run.name=whole", *budget))
     run = tmp_path / "killed"
-    command = [sys.executable, str(RECIPE), *tiny(shared, tmp_path, "run.name=killed", *budget)]
-    env = {**os.environ, "WANDB_MODE": "disabled", "RL_WARNINGS": "False"}
+    command = [RECIPE, *tiny(shared, tmp_path, "run.name=killed", *budget)]
     rng, kills = random.Random(0), 0
     # in turn while the buffer directory is written, and while the checkpoint file is
     for phase, longest in [(".replay_buffer_", 0.05), (".checkpoint.", 0.01)] * 3:
-        log = tmp_path / "stderr.txt"
-        with open(log, "w") as stderr:
-            process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                                       stderr=stderr)
+        process = zygote().start(command, cwd=ROOT)
         deadline = time.monotonic() + 300
         left = saving(run)  # by the last kill, until the run's start removes them
         while process.poll() is None and time.monotonic() < deadline and (
                 left & saving(run) or not any(n.startswith(phase) for n in saving(run))):
             time.sleep(0.001)
         time.sleep(rng.uniform(0.0, longest))
-        process.send_signal(signal.SIGKILL)
-        process.wait()
-        assert process.returncode in (0, -signal.SIGKILL), \
-            "a start after a kill failed: " + log.read_text()[-3000:]
-        kills += process.returncode == -signal.SIGKILL
+        process.kill()
+        ended = process.wait()
+        assert ended.returncode in (0, -signal.SIGKILL), \
+            "a start after a kill failed: " + ended.stderr[-3000:]
+        kills += ended.returncode == -signal.SIGKILL
     assert kills >= 5, "the run ended before it could be killed while saving"
     run_recipe(*tiny(shared, tmp_path, "run.name=killed", *budget))
     assert eval_numbers(run) == eval_numbers(tmp_path / "whole")

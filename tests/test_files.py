@@ -7,6 +7,7 @@ import sys
 
 import pytest
 import torch
+from forked import zygote
 
 from atnet_rl.files import (
     atomic_open,
@@ -60,6 +61,7 @@ def test_atomic_open_refuses_append(tmp_path):
 @pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
 def test_files_get_the_mode_the_users_umask_gives(tmp_path, umask):
     """As open() would make them (mkstemp alone gives 0600, unreadable to a shared run's group)."""
+    # a fresh interpreter, not a fork (tests/forked.py): atnet_rl.files reads the umask at import
     code = ("import sys; from atnet_rl.files import torch_save, write_text; "
             "write_text(sys.argv[1] + '/a.txt', 'x'); torch_save({}, sys.argv[1] + '/b.pt'); "
             "open(sys.argv[1] + '/plain', 'w').close()")
@@ -74,7 +76,7 @@ def test_a_write_killed_midway_leaves_a_temp_file_the_next_start_removes(tmp_pat
     code = ("import os, sys; from atnet_rl.files import atomic_open\n"
             "with atomic_open(sys.argv[1] + '/eval.json') as f:\n"
             "    f.write('half'); f.flush(); os._exit(9)")
-    killed = subprocess.run([sys.executable, "-c", code, str(tmp_path)])
+    killed = zygote().run(["-c", code, tmp_path])
     assert killed.returncode == 9
     left = [p for p in tmp_path.iterdir() if p.name != "eval.json"]
     assert len(left) == 1 and (tmp_path / "eval.json").read_text() == "old\n"

@@ -6,14 +6,13 @@ import os
 import pickle
 import random
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
 from conftest import Payload
+from forked import zygote
 from tensordict import TensorDict
 
 from atnet_rl.agents import Progress, TrainingCheckpoint, load_training_state
@@ -147,21 +146,19 @@ def test_a_resave_killed_at_random_instants_always_leaves_a_checkpoint_that_load
     """SIGKILL while the same-frame save runs, then load: the named buffer must be there."""
     rng = random.Random(0)
     for kill in range(10):
-        child = subprocess.Popen([sys.executable, "-c", RESAVER, str(tmp_path)],
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for line in child.stdout:  # TorchRL logs to stdout too
-            if line == "loaded\n":
-                break
-        else:
+        child = zygote().start(["-c", RESAVER, tmp_path])
+        # "loaded" on a line of its own (TorchRL logs to stdout too), or the child's end
+        while "loaded\n" not in child.out.read_text().splitlines(keepends=True) \
+                and child.poll() is None:
+            time.sleep(0.005)
+        if child.poll() is not None:
             pytest.fail(f"after kill {kill}, the checkpoint did not load: "
-                        + child.communicate()[1][-2000:])
+                        + child.wait().stderr[-2000:])
         deadline = time.monotonic() + 60
         while not (tmp_path / "checkpoint.pt").is_file() and time.monotonic() < deadline:
             time.sleep(0.005)
         time.sleep(rng.uniform(0.0, 0.4))
-        child.send_signal(signal.SIGKILL)
-        child.communicate()
-        assert child.returncode == -signal.SIGKILL
-    last = subprocess.run([sys.executable, "-c", RESAVER.replace("while True:", "if False:"),
-                           str(tmp_path)], capture_output=True, text=True)
+        child.kill()
+        assert child.wait().returncode == -signal.SIGKILL
+    last = zygote().run(["-c", RESAVER.replace("while True:", "if False:"), tmp_path])
     assert last.returncode == 0, last.stderr[-2000:]
