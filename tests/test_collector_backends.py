@@ -50,14 +50,6 @@ TWO_COLLECTORS = ("collector.num_collectors=2", f"collector.frames_per_batch={BA
                   "reward.source=joints")
 
 
-@pytest.fixture(scope="module")
-def shared(tmp_path_factory) -> Path:
-    """Demos, expert and embedding of the tiny setup, made by a first short run."""
-    root = tmp_path_factory.mktemp("shared")
-    run_recipe(*tiny(root, root / "runs", "collector.total_frames=12", "eval.every_frames=0"))
-    return root
-
-
 def collector_of(shared: Path, backend: str, *extra: str):
     """The recipe's collector for ``backend`` in this process, with its policy, learner and
     buffer."""
@@ -123,6 +115,7 @@ def test_multi_sync_workers_run_the_population_member_whose_turn_it_is(shared):
         collector.shutdown()
 
 
+@pytest.mark.slow
 def test_multi_sync_writes_every_output_and_resumes(shared, tmp_path):
     multi = ("collector.backend=multi_sync", *TWO_COLLECTORS, "run.name=ms")
     run_recipe(*tiny(shared, tmp_path, *multi, f"collector.total_frames={BATCH}"))
@@ -228,6 +221,7 @@ def test_the_time_limit_rule_reaches_the_learner(shared, override, horizon):
         envs.train.close()
 
 
+@pytest.mark.slow
 def test_ray_backend_on_a_local_cluster(shared, tmp_path):
     """One Ray start for the whole file: the backend's own local cluster (``address=null``)
     serves the weight check in this process, then the recipe joins it by its address."""
@@ -323,6 +317,7 @@ def test_pipelined_collects_each_batch_with_the_weights_it_was_asked_for(shared)
     assert torch.equal(other["action"], second["action"])
 
 
+@pytest.mark.slow
 def test_pipelined_run_continued_gives_the_uninterrupted_numbers(shared, tmp_path):
     """A run continued with a larger budget collects its next batch with the weights stored
     for it (those the uninterrupted run asked for it with), and ends with the same numbers."""

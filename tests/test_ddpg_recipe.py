@@ -105,14 +105,6 @@ def run_recipe(*overrides: str, check: bool = True, fresh: bool = False) -> Fini
     return result
 
 
-@pytest.fixture(scope="module")
-def shared(tmp_path_factory) -> Path:
-    """Demos, expert and embedding of the tiny setup, made by a first short run."""
-    root = tmp_path_factory.mktemp("shared")
-    run_recipe(*tiny(root, root / "runs", "collector.total_frames=12", "eval.every_frames=0"))
-    return root
-
-
 def test_the_embedding_is_trained_with_the_recipes_batch_shape(shared, tmp_path):
     trained = OmegaConf.load(shared / "emb" / "ddpg_pour_atnet_32px_seed0" / "config.yaml")
     assert (trained.data.sequences_per_batch, trained.data.steps_per_sequence) == (2, 4)
@@ -255,6 +247,7 @@ def children(pid: int) -> set[int]:
     return found
 
 
+@pytest.mark.slow
 def test_background_evaluations_give_the_learners_numbers_and_a_killed_run_resubmits_one(
         shared, tmp_path):
     """eval.background runs the evaluations in a second process: the same numbers as in the
