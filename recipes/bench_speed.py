@@ -18,6 +18,12 @@ thread, so that a busy machine slows them alike; it prints the median over the r
   second, and each episode's return and beads next to the first variant's. ``--actor`` evaluates
   a DDPG run's kept actor (its ``checkpoint.pt``), so that pours are compared too; without it a
   fresh actor.
+- ``--learner``: the population's updates after a collector batch (``Population.update``, the
+  recipe's learning stage) with the config's learner and with ``--variant``'s overrides
+  (default: half the updates per frame on twice the batch, the same transitions sampled per
+  frame), on a replay buffer of the default run's transitions (a real collector batch of random
+  actions, written again and again): ms per update of each member, ms per collected frame,
+  and the speed-up per frame.
 - ``--runs RUN ...``: finished DDPG runs against the physical limit: each run's DDPG stage (wall
   seconds of collection, learning, in-process evaluation and collector start, from its
   ``throughput.json``) next to what its env frames cost the bare pour world (training frames plus
@@ -33,6 +39,7 @@ Examples:
     python recipes/bench_speed.py --embedding
     python recipes/bench_speed.py --eval --rounds 2
     python recipes/bench_speed.py --eval --actor runs/ddpg_pour/default/checkpoint.pt
+    python recipes/bench_speed.py --learner --rounds 7
     python recipes/bench_speed.py --runs runs/ddpg_pour/default
 """
 
@@ -57,11 +64,17 @@ if str(ROOT) not in sys.path:  # `python recipes/bench_speed.py` from a checkout
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from atnet_rl.agents import evaluate_policy  # noqa: E402
+from atnet_rl.agents import buffer_rows, evaluate_policy  # noqa: E402
 from atnet_rl.assets import shipped_checkpoint, shipped_ensemble  # noqa: E402
 from atnet_rl.config import load_config  # noqa: E402
 from atnet_rl.ddpg_recipe.config import DDPGConfig  # noqa: E402
-from atnet_rl.ddpg_recipe.factories import make_agent, make_envs  # noqa: E402
+from atnet_rl.ddpg_recipe.factories import (  # noqa: E402
+    make_agent,
+    make_buffer,
+    make_envs,
+    make_nstep,
+    make_population,
+)
 from atnet_rl.ddpg_recipe.report import ddpg_stage_seconds  # noqa: E402
 from atnet_rl.ddpg_recipe.stages import (  # noqa: E402
     check_inputs,
@@ -237,6 +250,51 @@ def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None,
         env.close()
 
 
+LEARNER_VARIANT = ("optim.utd_ratio=0.25", "buffer.batch_size=256")  # --variant's default
+
+
+def bench_learner(overrides: list[str], rounds: int, variant: list[str], batches: int,
+                  clock: str) -> None:
+    base, embedding, ensemble, expert = default_run(overrides)
+    built = make_envs(base, embedding, expert, ensemble=ensemble)
+    actions = torch.rand(base.collector.frames_per_batch, 6,
+                         generator=torch.Generator().manual_seed(0)) * 2 - 1
+    built.train.set_seed(base.seed)
+    data = built.train.rollout(len(actions), actions=actions, break_when_any_done=False)
+    setups = {}
+    for name, extra in {"config": [], " ".join(variant): variant}.items():
+        cfg = load_config(CONFIG, [*overrides, *extra], schema=DDPGConfig)
+        torch.manual_seed(cfg.seed)
+        buffer, updates = make_buffer(cfg)
+        rows = buffer_rows(data, make_nstep(cfg))
+        for _ in range(cfg.buffer.capacity // 10 // len(rows)):  # a tenth of the buffer full
+            buffer.extend(rows)
+        setups[name] = (make_population(cfg, built.eval), buffer, rows, updates)
+    built.eval.close(raise_if_closed=False)
+    built.train.close()
+
+    def learning(name: str) -> Callable[[], None]:
+        population, buffer, rows, updates = setups[name]
+
+        def run() -> None:
+            for _ in range(batches):  # as the recipe's loop: a batch written, then its updates
+                buffer.extend(rows)
+                population.update(buffer, updates)
+        return run
+
+    frames = batches * base.collector.frames_per_batch
+    print(f"learner: {base.population.size} members, {batches} collector batches of "
+          f"{base.collector.frames_per_batch} frames per round; {clock} time, median of "
+          f"{rounds} rounds")
+    seconds = interleaved({name: learning(name) for name in setups}, rounds, CLOCKS[clock])
+    for name, s in seconds.items():
+        population, buffer, _, updates = setups[name]
+        per_update = s / (batches * updates * population.size) * 1e3
+        print(f"  {name:<40} {updates:3d} updates of {buffer.batch_size:3d} a batch  "
+              f"{per_update:6.2f} ms an update  {s / frames * 1e3:6.2f} ms a frame  "
+              f"{seconds['config'] / s:5.2f}x")
+
+
 def bare_step_ms(image_size: int, camera: str, num_beads: int, episode_steps: int,
                  episodes: int) -> float:
     """Wall ms per step of the bare pour world, ``episodes`` episodes of random actions, each
@@ -294,17 +352,22 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=40, help="--embedding: calls per round")
     parser.add_argument("--actor", type=Path, default=None,
                         help="--eval: a DDPG run's checkpoint.pt whose kept actor evaluates")
+    parser.add_argument("--learner", action="store_true", help="the population's updates")
+    parser.add_argument("--variant", nargs="+", default=list(LEARNER_VARIANT),
+                        help="--learner: the overrides timed against the config's learner")
+    parser.add_argument("--batches", type=int, default=5,
+                        help="--learner: collector batches of updates per round")
     parser.add_argument("--runs", type=Path, nargs="+", default=None,
                         help="finished DDPG runs against the bare env's cost of their frames")
     parser.add_argument("--env-episodes", type=int, default=5,
                         help="--runs: episodes to time the bare env step over")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
-                        help="--step, --eval: wall time, or this process's CPU time (the envs "
-                             "and networks all run in it), which other work on the cores "
-                             "disturbs less")
+                        help="--step, --eval, --learner: wall time, or this process's CPU "
+                             "time (the envs and networks all run in it), which other work "
+                             "on the cores disturbs less")
     args, overrides = parser.parse_known_args()
-    if not (args.embedding or args.step or args.eval or args.runs):
-        parser.error("pick at least one of --embedding, --step, --eval, --runs")
+    if not (args.embedding or args.step or args.eval or args.learner or args.runs):
+        parser.error("pick at least one of --embedding, --step, --eval, --learner, --runs")
     for run in args.runs or []:
         missing = [name for name in RUN_FILES if not (run / name).is_file()]
         if missing:
@@ -319,6 +382,8 @@ def main() -> None:
         bench_step(overrides, args.rounds, args.steps, args.clock)
     if args.eval:
         bench_eval(overrides, args.rounds, args.actor, args.clock)
+    if args.learner:
+        bench_learner(overrides, args.rounds, args.variant, args.batches, args.clock)
     if args.runs:
         bench_runs(args.runs, args.env_episodes)
 

@@ -2,6 +2,7 @@
 numbers), the bare env's step on a real pour world, its refusal of what is not a finished run."""
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -64,3 +65,18 @@ def test_runs_prints_the_ratio_and_refuses_an_unfinished_run(tmp_path):
 def test_no_lever_is_a_usage_error():
     got = zygote().run([ROOT / "recipes" / "bench_speed.py"])
     assert got.returncode == 2 and "pick at least one of" in got.stderr
+
+
+def test_learner_times_the_configs_updates_and_the_variants(shared, capsys):
+    from test_ddpg_recipe import STEPS, tiny
+
+    trained = shared / "emb" / "ddpg_pour_atnet_32px_seed0" / "best.pt"
+    overrides = tiny(shared, shared / "runs", f"embedding.checkpoints.atnet={trained}")
+    bench_speed.bench_learner(overrides, rounds=1, batches=2, clock="cpu",
+                              variant=["optim.utd_ratio=0.25", "buffer.batch_size=16"])
+    rows = re.findall(r"(\d+) updates of +(\d+) a batch +([\d.]+) ms an update +([\d.]+) ms a "
+                      r"frame +([\d.]+)x", capsys.readouterr().out)
+    # the tiny run's 12-frame batches: 0.5 x 12 = 6 updates of 8, then 3 of 16
+    assert [row[:2] for row in rows] == [(str(STEPS // 2), "8"), (str(STEPS // 4), "16")]
+    assert all(float(row[2]) > 0 and float(row[3]) > 0 for row in rows)
+    assert rows[0][4] == "1.00"
