@@ -8,8 +8,8 @@ the suite runs dozens. So a *zygote* process imports them once, and each run is 
 runs the script as ``__main__`` (``runpy``) and exits as the interpreter would (a traceback and
 status 1 on an exception, the status of ``SystemExit``, atexit handlers, non-daemon threads
 joined). Every run starts from the zygote's state, not from an earlier run's. The tests whose
-claim is about a fresh interpreter (a planted pickle never runs in it) start one with
-``subprocess`` instead.
+claim is about a fresh interpreter (a planted pickle never runs in it, the umask a module reads
+at import) start one with ``subprocess`` instead.
 
 The zygote has run no torch op when it forks (a thread pool does not survive a fork) and writes
 nothing of its own to the child's stdout: requests come on its stdin and replies go out on the
@@ -141,7 +141,7 @@ def _status(pid: int, block: bool, ended: dict[int, int]) -> int | None:
 
 def _child(request: dict) -> None:
     """In the fork: the request's files as fds 0-2, its directory and environment, then the
-    script as ``__main__``; whatever it raises ends this process as it would end python's."""
+    script (or ``-c`` code) as ``__main__``, raising what it raises."""
     import runpy
 
     for fd, path, flags in ((0, os.devnull, os.O_RDONLY),
@@ -205,6 +205,7 @@ def serve() -> None:
             sys.stderr.flush()
             pid = os.fork()
             if pid == 0:
+                os.close(replies.fileno())  # the client sees the zygote's end, not a run's
                 _exit_as_python(request)
             reply = {"pid": pid}
         elif "wait" in request:
