@@ -11,9 +11,10 @@ joined). Every run starts from the zygote's state, not from an earlier run's. Th
 claim is about a fresh interpreter (a planted pickle never runs in it, the umask a module reads
 at import) start one with ``subprocess`` instead.
 
-The zygote has run no torch op when it forks (a thread pool does not survive a fork) and writes
-nothing of its own to the child's stdout: requests come on its stdin and replies go out on the
-stdout it had at start, one JSON line each, while its fd 1 points at its stderr.
+The zygote only imports before it forks (no torch thread pool, which a fork would not carry, is
+started by then) and writes nothing of its own to the child's stdout: requests come on its stdin
+and replies go out on the stdout it had at start, one JSON line each, while its fd 1 points at
+its stderr. ``tests/test_forked.py`` checks the ends, the isolation and the kills.
 
 Examples:
     >>> with Zygote() as zygote:
