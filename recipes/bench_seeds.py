@@ -12,7 +12,9 @@ reused, an unfinished one resumes, exactly, from its checkpoint), then reads eac
 - ``first at``: the first evaluation at which any population member reached ``--target``;
 - the final evaluation on held-out start poses of the kept actor: successes, mean beads (and
   the range over episodes), which actor was kept and its return;
-- the DDPG stages' time (collection, learning, the learner's evaluation time and waits).
+- the DDPG stages' time (collection, learning, the learner's evaluation time and waits);
+- with ``--keep-tolerance T``: which actor ``eval.keep_tolerance=T`` keeps, replayed from the
+  run's evaluations (the rule changes nothing of the training), and its evaluation's successes.
 
 and whether every seed met the target (final success rate >= ``--target``). Written to
 ``runs/bench_seeds/<name>/``: ``seeds.md`` (the table), ``seeds.json`` (every number) and
@@ -25,6 +27,7 @@ Usage:
     python recipes/bench_seeds.py --seeds 0 1 2                                # the default run
     python recipes/bench_seeds.py --seeds 0 1 2 --name joints -- reward.source=joints
     python recipes/bench_seeds.py --runs runs/ddpg_pour/default runs/ddpg_pour/seed1  # report only
+    python recipes/bench_seeds.py --runs runs/ddpg_pour/default --keep-tolerance 0 0.01
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +46,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from atnet_rl import viz
+from atnet_rl.agents import BestActor
 from atnet_rl.config import load_config, to_dict
 from atnet_rl.ddpg_recipe.report import ddpg_stage_seconds
 from atnet_rl.files import atomic_open, write_json
@@ -74,6 +78,8 @@ class SeedRun:
     mean_return: float
     ddpg_seconds: float
     met: bool
+    # keep_tolerance -> (frames, member, that evaluation's successes of the member) it keeps
+    kept_by: dict[float, tuple[int, int, int]] = field(default_factory=dict)
 
 
 def member_successes(row: dict[str, Any], population: int) -> list[float]:
@@ -83,7 +89,21 @@ def member_successes(row: dict[str, Any], population: int) -> list[float]:
     return [float(row[f"member{k}_success_rate"]) for k in range(population)]
 
 
-def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
+def kept_by(rows: Sequence[dict[str, Any]], tolerance: float, episodes: int,
+            population: int) -> tuple[int, int, int]:
+    """The actor ``eval.keep_tolerance=tolerance`` keeps of a run whose evaluations (``eval.json``
+    rows) are ``rows``: each row's best member is offered as the recipe offers it; returns its
+    frames, member and successes in that evaluation."""
+    best, rates = BestActor(tolerance), {}
+    for row in rows:
+        member = int(row.get("member", 0))
+        best.offer({}, float(row["mean_return"]), int(row["frames"]), member)
+        rates[int(row["frames"]), member] = member_successes(row, population)[member]
+    return best.frames, best.member, round(rates[best.frames, best.member] * episodes)
+
+
+def summarize_run(run_dir: str | Path, target: float = 0.8,
+                  tolerances: Sequence[float] = ()) -> SeedRun:
     """Reads a finished run of ``recipes/ddpg_pour.py``; raises FileNotFoundError naming the
     missing file when the run has not finished."""
     run_dir = Path(run_dir)
@@ -115,16 +135,21 @@ def summarize_run(run_dir: str | Path, target: float = 0.8) -> SeedRun:
         beads_range=(min(beads), max(beads)), actor=str(summary["actor"]),
         mean_return=float(summary["mean_return"]), ddpg_seconds=seconds,
         met=summary["success_rate"] >= target,
+        kept_by={t: kept_by(summary["evaluations"], t, int(cfg.eval.episodes), population)
+                 for t in tolerances if summary["evaluations"]},
     )
 
 
-def markdown_table(runs: Sequence[SeedRun], target: float) -> str:
-    """One row per run and a last line that says on how many seeds the target was met."""
+def markdown_table(runs: Sequence[SeedRun], target: float,
+                   tolerances: Sequence[float] = ()) -> str:
+    """One row per run (and per ``tolerances`` a column: the actor it keeps, frames / member /
+    that evaluation's successes) and a last line that says on how many seeds the target was
+    met."""
     lines = [
         f"| run | seed | frames | successes per evaluation (member 0 / member 1 / ...) | first "
         f"at (any member >= {target:g}) | final: successes (mean beads, range; return) | kept "
-        "actor | DDPG time |",
-        "|---|---|---|---|---|---|---|---|",
+        "actor | DDPG time |" + "".join(f" kept at keep_tolerance={t:g} |" for t in tolerances),
+        "|---|---|---|---|---|---|---|---|" + "---|" * len(tolerances),
     ]
     for r in runs:
         per_eval = " ".join("/".join(f"{round(rate * r.eval_episodes):d}"
@@ -136,7 +161,9 @@ def markdown_table(runs: Sequence[SeedRun], target: float) -> str:
                  f"{r.mean_return:.1f})")
         minutes, seconds = divmod(round(r.ddpg_seconds), 60)
         lines.append(f"| {Path(r.run).name} | {r.seed} | {r.frames} | {per_eval} | {first} | "
-                     f"{final} | {r.actor} | {minutes} min {seconds:02d} s |")
+                     f"{final} | {r.actor} | {minutes} min {seconds:02d} s |"
+                     + "".join(" {} / {} / {} |".format(*r.kept_by[t]) if t in r.kept_by
+                               else " - |" for t in tolerances))
     labels = curve_labels(runs)
     met = [label.removeprefix("seed ") for label, r in zip(labels, runs, strict=True) if r.met]
     what = "seeds" if labels[0].startswith("seed ") else "runs"
@@ -191,6 +218,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="only report these finished runs (nothing is run)")
     parser.add_argument("--jobs", type=int, default=1, help="runs side by side")
     parser.add_argument("--target", type=float, default=0.8, help="final success rate per seed")
+    parser.add_argument("--keep-tolerance", type=float, nargs="+", default=[],
+                        help="also the actor each eval.keep_tolerance keeps (from the evaluations)")
     parser.add_argument("--out", default=None, help="default: runs/bench_seeds/<name>")
     parser.add_argument("overrides", nargs="*", help="ddpg_pour.py overrides (after --)")
     args = parser.parse_args(argv)
@@ -198,6 +227,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if not 0.0 < args.target <= 1.0:
         parser.error(f"--target is a success rate in (0, 1], got {args.target}")
+    if any(not 0.0 <= t < 1.0 for t in args.keep_tolerance):
+        parser.error(f"--keep-tolerance takes fractions in [0, 1), got {args.keep_tolerance}")
     if args.runs is not None and args.overrides:
         parser.error("--runs reports finished runs; overrides would not apply to them")
     return args
@@ -224,8 +255,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             except BaseException:  # a failed run: the seeds not started yet are not started
                 pool.shutdown(cancel_futures=True)
                 raise
-    runs = [summarize_run(d, args.target) for d in run_dirs]
-    table = markdown_table(runs, args.target)
+    runs = [summarize_run(d, args.target, args.keep_tolerance) for d in run_dirs]
+    table = markdown_table(runs, args.target, args.keep_tolerance)
     print(table)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "seeds.md") as file:

@@ -98,6 +98,21 @@ def test_runs_of_other_settings_on_one_seed_are_told_apart(tmp_path):
                                       "(x7 (seed 0)).")
 
 
+def test_the_actor_each_keep_tolerance_keeps_is_replayed_from_the_evaluations(tmp_path):
+    def scored(frames, member, rates, ret):
+        return {**two_members(frames, member, rates), "mean_return": ret}
+    evaluations = [scored(2000, 0, (0.75, 0.0), -50.0),   # the best return
+                   scored(4000, 1, (0.25, 1.0), -50.4),   # within 1% of it
+                   scored(6000, 0, (0.0, 0.0), -60.0)]
+    run = write_run(tmp_path / "k_s0", 0, [1.0] * 4, evaluations, population=2)
+    got = bench_seeds.summarize_run(run, target=0.75, tolerances=[0.0, 0.01, 0.005])
+    assert got.kept_by == {0.0: (2000, 0, 3), 0.01: (4000, 1, 4), 0.005: (2000, 0, 3)}
+    table = bench_seeds.markdown_table([got], 0.75, [0.0, 0.01])
+    assert table.splitlines()[0].endswith(" kept at keep_tolerance=0 | kept at "
+                                          "keep_tolerance=0.01 |")
+    assert table.splitlines()[2].endswith(" | 2000 / 0 / 3 | 4000 / 1 / 4 |")
+
+
 def test_an_unfinished_run_is_named(tmp_path):
     (tmp_path / "half").mkdir()
     (tmp_path / "half" / "config.yaml").write_text("seed: 0\n")
@@ -109,6 +124,7 @@ def test_an_unfinished_run_is_named(tmp_path):
     (["--jobs", "0"], "--jobs must be >= 1"),
     (["--target", "1.5"], "--target is a success rate"),
     (["--runs", "x", "--", "seed=1"], "overrides would not apply"),
+    (["--keep-tolerance", "1"], "--keep-tolerance takes fractions in [0, 1)"),
 ])
 def test_bad_arguments_are_refused(argv, message, capsys):
     with pytest.raises(SystemExit):

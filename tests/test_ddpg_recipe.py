@@ -369,6 +369,12 @@ def test_population_size_must_be_a_positive_integer(tmp_path, size):
         checked(tmp_path, f"population.size={size}")
 
 
+@pytest.mark.parametrize("tolerance", ["-0.01", "1.0", "2"])
+def test_keep_tolerance_must_be_a_fraction_below_one(tmp_path, tolerance):
+    with pytest.raises(ConfigError, match=r"eval.keep_tolerance must be in \[0, 1\), got "):
+        checked(tmp_path, f"eval.keep_tolerance={tolerance}")
+
+
 def test_compare_mode_runs_both_embeddings(shared, tmp_path):
     run_recipe(*tiny(shared, tmp_path, "compare=true", "run.name=cmp",
                      f"collector.total_frames={2 * STEPS}"))

@@ -189,6 +189,34 @@ def test_a_population_evaluation_row_names_the_member_and_holds_every_members_nu
     assert progress.evaluations[-1]["mean_return"] == -50.0
 
 
+def test_with_a_tolerance_the_newest_actor_within_it_of_the_best_is_kept():
+    best = BestActor(tolerance=0.01)
+    offers = [(-50.0, 100, True),   # the first
+              (-50.4, 200, True),   # within 0.5 of the best (-50): newer, kept
+              (-51.0, 300, False),  # 1.0 below it
+              (-49.0, 400, True),   # a new best
+              (-49.5, 500, False),  # below -49 - 0.49
+              (-49.49, 600, True)]  # at the edge
+    for score, frames, kept in offers:
+        weights = {"w": torch.full((1,), float(frames))}
+        assert best.offer(weights, score, frames) is kept, (score, frames)
+    assert (best.score, best.top, best.frames) == (-49.49, -49.0, 600)
+    assert best.weights["w"].item() == 600.0
+    restored = BestActor(tolerance=0.01)
+    restored.load_state_dict(best.state_dict())
+    assert (restored.score, restored.top) == (-49.49, -49.0)
+    assert not restored.offer({"w": torch.zeros(1)}, -49.5, 700)  # the best is remembered
+    older = {k: v for k, v in best.state_dict().items() if k != "top"}
+    restored.load_state_dict(older)  # a checkpoint from before the tolerance: its kept = best
+    assert restored.top == -49.49
+
+
+@pytest.mark.parametrize("tolerance", [-0.1, 1.0])
+def test_a_tolerance_outside_0_1_is_refused(tolerance):
+    with pytest.raises(ValueError, match="tolerance must be in"):
+        BestActor(tolerance=tolerance)
+
+
 def test_the_best_actor_remembers_its_member_and_older_checkpoints_load_as_member_0():
     actor = make_actor(3, SPEC, hidden_sizes=(4,))
     best = BestActor()

@@ -49,30 +49,51 @@ from atnet_rl.agents.throughput import StageTimer
 
 @dataclass
 class BestActor:
-    """The actor weights with the highest evaluation score so far (``None`` before any): the
-    recipe offers each evaluation's mean return (the agent's own reward)."""
+    """The kept actor's weights (``None`` before any): the recipe offers each evaluation's mean
+    return (the agent's own reward), in the order of the evaluations.
 
-    score: float = -math.inf
+    ``tolerance=0`` keeps the actor with the highest score so far. ``tolerance=f`` keeps the
+    newest actor whose score was, when offered, within ``f * |best|`` of the best score so far
+    (``top``): of two actors that pour alike, which returns a little more on an evaluation's
+    start poses says little about other start poses, and the later one has learned longer
+    (measured in docs/results.md, "The kept actor").
+
+    Args:
+        tolerance: the fraction ``f`` (``eval.keep_tolerance`` of the recipe), in ``[0, 1)``.
+    """
+
+    tolerance: float = 0.0
+    score: float = -math.inf  # the kept actor's
+    top: float = -math.inf  # the best score offered so far
     frames: int = 0
     weights: dict[str, torch.Tensor] | None = None
     member: int = 0
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.tolerance < 1.0:
+            raise ValueError(f"tolerance must be in [0, 1), got {self.tolerance!r}")
+
     def offer(self, weights: Mapping[str, torch.Tensor], score: float, frames: int,
               member: int = 0) -> bool:
         """Keeps a copy of the actor ``weights`` (a state dict; population ``member``'s at
-        ``frames``) if ``score`` beats the best; returns whether it did."""
-        if score <= self.score:
+        ``frames``) if ``score`` beats the best, or with a ``tolerance`` comes within it of the
+        best; returns whether it did."""
+        top = max(self.top, float(score))
+        if not (score > self.top if self.tolerance == 0 else
+                score >= top - self.tolerance * abs(top)):
             return False
+        self.top = top
         self.score, self.frames, self.member = float(score), int(frames), int(member)
         self.weights = copy.deepcopy(dict(weights))
         return True
 
     def state_dict(self) -> dict[str, Any]:
-        return {"score": self.score, "frames": self.frames, "weights": self.weights,
-                "member": self.member}
+        return {"score": self.score, "top": self.top, "frames": self.frames,
+                "weights": self.weights, "member": self.member}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.score, self.frames = float(state["score"]), int(state["frames"])
+        self.top = float(state.get("top", self.score))  # older checkpoints kept the best only
         self.weights = state["weights"]
         self.member = int(state.get("member", 0))
 
@@ -91,16 +112,18 @@ class Evaluator:
         every_frames: an evaluation after each collector batch of ``frames_per_batch`` frames
             that ends at or past a multiple of it (0: none during training).
         background: the worker process, or ``None`` to evaluate in this process.
+        keep_tolerance: :class:`BestActor`'s ``tolerance``.
     """
 
     def __init__(self, env: EnvBase, actors: list[TensorDictSequential],
                  settings: EvaluationSettings, progress: Progress, timer: StageTimer,
                  every_frames: int, frames_per_batch: int,
-                 background: BackgroundEvaluator | None = None) -> None:
+                 background: BackgroundEvaluator | None = None,
+                 keep_tolerance: float = 0.0) -> None:
         self.env, self.actors, self.settings = env, actors, settings
         self.progress, self.timer, self.background = progress, timer, background
         self.every_frames, self.frames_per_batch = every_frames, frames_per_batch
-        self.best = BestActor()
+        self.best = BestActor(keep_tolerance)
         self._scratch = copy.deepcopy(actors[0])  # loaded with each member's weights in turn
 
     def after_batch(self, frames: int, last: bool) -> list[dict[str, float]]:

@@ -234,6 +234,7 @@ class EvalConfig:
     background: bool = MISSING
     batched: bool = MISSING
     keep_best: bool = MISSING
+    keep_tolerance: float = MISSING
     final_episodes: int = MISSING
     success_threshold: float = MISSING
     video_fps: float = MISSING

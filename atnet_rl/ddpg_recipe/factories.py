@@ -149,7 +149,8 @@ def make_evaluator(cfg: DDPGConfig, envs: Envs, population: Population, expert: 
                                      num_threads=cfg.num_threads) \
         if evaluates_in_background(cfg) else None
     return Evaluator(envs.eval, population.actors, settings, progress, timer,
-                     cfg.eval.every_frames, cfg.collector.frames_per_batch, background)
+                     cfg.eval.every_frames, cfg.collector.frames_per_batch, background,
+                     cfg.eval.keep_tolerance)
 
 
 def evaluates_in_background(cfg: DDPGConfig) -> bool:

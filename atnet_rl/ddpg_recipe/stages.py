@@ -79,6 +79,9 @@ def check_inputs(cfg: DDPGConfig, architectures: Sequence[str]) -> ExpertVideo |
     if cfg.population.size < 1:
         raise ConfigError(f"population.size must be a positive integer (1: the plain DDPG run), "
                           f"got {cfg.population.size!r}")
+    if not 0.0 <= cfg.eval.keep_tolerance < 1.0:
+        raise ConfigError(f"eval.keep_tolerance must be in [0, 1), got "
+                          f"{cfg.eval.keep_tolerance!r}")
     if not 0.0 < cfg.optim.lr_decay_to <= 1.0:
         raise ConfigError(f"optim.lr_decay_to must be in (0, 1], got {cfg.optim.lr_decay_to!r}")
     check_embedding_device(cfg)

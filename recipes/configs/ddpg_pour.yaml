@@ -197,6 +197,9 @@ eval:
   keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
                             # (the agent's own reward; the beads are not looked at), of any population member;
                             # false: member 0's last actor
+  keep_tolerance: 0.01      # keep the newest actor whose evaluation return was within this fraction of the
+                            # best so far (0: the best one): of actors that pour alike, the one a little
+                            # ahead on these start poses need not be ahead on others; the later learned longer
   final_episodes: 10        # deterministic episodes of the final evaluation, from other start poses
   success_threshold: 0.7    # bead fraction for an episode to count as a successful pour
   video_fps: 20             # frame rate of the side-by-side video
