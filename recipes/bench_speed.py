@@ -20,8 +20,8 @@ thread, so that a busy machine slows them alike; it prints the median over the r
   fresh actor.
 - ``--learner``: the population's updates after a collector batch (``Population.update``, the
   recipe's learning stage) with the config's learner and with ``--variant``'s overrides
-  (default: half the updates per frame on twice the batch, the same transitions sampled per
-  frame), on a replay buffer of the default run's transitions (a real collector batch of random
+  (default: the learner before, twice the updates per frame on half the batch, the same
+  transitions sampled per frame), on a replay buffer of the default run's transitions (a real collector batch of random
   actions, written again and again): ms per update of each member, ms per collected frame,
   and the speed-up per frame.
 - ``--runs RUN ...``: finished DDPG runs against the physical limit: each run's DDPG stage (wall
@@ -250,7 +250,7 @@ def bench_eval(overrides: list[str], rounds: int, actor_checkpoint: Path | None,
         env.close()
 
 
-LEARNER_VARIANT = ("optim.utd_ratio=0.25", "buffer.batch_size=256")  # --variant's default
+LEARNER_VARIANT = ("optim.utd_ratio=0.5", "buffer.batch_size=128")  # --variant's default
 
 
 def bench_learner(overrides: list[str], rounds: int, variant: list[str], batches: int,

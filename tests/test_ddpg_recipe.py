@@ -84,6 +84,7 @@ def tiny(shared: Path, run_root: Path, *extra: str) -> list[str]:
         f"collector.total_frames={4 * STEPS}", f"collector.frames_per_batch={STEPS}",
         f"collector.init_random_frames={STEPS}", "buffer.batch_size=8", "buffer.capacity=500",
         "network.hidden_sizes=[16,16]", "exploration.annealing_frames=100", "population.size=1",
+        "optim.utd_ratio=0.5",  # the update counts the tests state
         f"eval.every_frames={2 * STEPS}", "eval.episodes=2", "eval.final_episodes=1",
         "eval.background=false",  # a second process costs seconds: only where it is the test
         "logger.use_wandb=false", f"run.checkpoint_every_frames={2 * STEPS}",

@@ -111,7 +111,7 @@ reward:
 
 buffer:
   capacity: 100000          # transitions (embeddings + joints, no frames: ~0.5 kB each)
-  batch_size: 128           # sampled transitions per update, the newest one included (CER)
+  batch_size: 256           # sampled transitions per update, the newest ones included (CER)
   alpha: 0.3                # priority exponent; DDPGLoss writes td_error = delta^2, so 0.3 ~ |delta|^0.6
   beta: 0.4                 # importance-sampling exponent
   eps: 1.0e-6               # added to the priority so none is zero
@@ -173,7 +173,8 @@ optim:
   lr_actor: 3.0e-4          # Adam learning rate of the actor
   lr_critic: 1.0e-3         # Adam learning rate of the critic
   weight_decay: 0.0         # Adam weight decay (both)
-  utd_ratio: 0.5            # gradient updates per collected frame
+  utd_ratio: 0.25           # gradient updates per collected frame (with batches of 256: each frame sampled
+                            # 64 times per member, as 0.5 with 128 gives, in 1.6x less learning time)
   max_grad_norm: 10.0       # gradient clipping (0: off)
   lr_decay_to: 1.0          # both learning rates fall along a half cosine to this fraction of their
                             # start values by the last update (1: constant)
