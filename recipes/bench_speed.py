@@ -21,9 +21,9 @@ thread, so that a busy machine slows them alike; it prints the median over the r
 - ``--learner``: the population's updates after a collector batch (``Population.update``, the
   recipe's learning stage) with the config's learner and with ``--variant``'s overrides
   (default: the learner before, twice the updates per frame on half the batch, the same
-  transitions sampled per frame), on a replay buffer of the default run's transitions (a real collector batch of random
-  actions, written again and again): ms per update of each member, ms per collected frame,
-  and the speed-up per frame.
+  transitions sampled per frame), on a replay buffer of the default run's transitions (a real
+  collector batch of random actions, written again and again): ms per update of each member,
+  ms per collected frame, and the speed-up per frame.
 - ``--runs RUN ...``: finished DDPG runs against the physical limit: each run's DDPG stage (wall
   seconds of collection, learning, in-process evaluation and collector start, from its
   ``throughput.json``) next to what its env frames cost the bare pour world (training frames plus
