@@ -173,8 +173,8 @@ optim:
   lr_actor: 3.0e-4          # Adam learning rate of the actor
   lr_critic: 1.0e-3         # Adam learning rate of the critic
   weight_decay: 0.0         # Adam weight decay (both)
-  utd_ratio: 0.25           # gradient updates per collected frame (with batches of 256: each frame sampled
-                            # 64 times per member, as 0.5 with 128 gives, in 1.6x less learning time)
+  utd_ratio: 0.25           # gradient updates per collected frame (with batches of 256: 64 transitions
+                            # sampled per frame and member, as 0.5 on 128, in 1.6x less learning time)
   max_grad_norm: 10.0       # gradient clipping (0: off)
   lr_decay_to: 1.0          # both learning rates fall along a half cosine to this fraction of their
                             # start values by the last update (1: constant)
@@ -195,9 +195,9 @@ eval:
                             # size): the same start poses, each step's numbers up to float rounding (which
                             # a whole closed-loop episode can grow, as any change of rounding does); false:
                             # one episode after the other in one world
-  keep_best: true           # the final evaluation uses the actor with the best evaluation score so far
-                            # (the agent's own reward; the beads are not looked at), of any population member;
-                            # false: member 0's last actor
+  keep_best: true           # the final evaluation uses the kept actor, chosen by evaluation score (the
+                            # agent's own reward; the beads are not looked at) among every population
+                            # member's (keep_tolerance); false: member 0's last actor
   keep_tolerance: 0.01      # keep the newest actor whose evaluation return was within this fraction of the
                             # best so far (0: the best one): of actors that pour alike, the one a little
                             # ahead on these start poses need not be ahead on others; the later learned longer
