@@ -34,7 +34,7 @@ from atnet_rl.agents import (
     TrainingCheckpoint,
     buffer_rows,
 )
-from atnet_rl.agents.collectors import early_start, in_flight, shutdown
+from atnet_rl.agents.collectors import in_flight, shutdown
 from atnet_rl.config import load_config, run_cli, save_config, to_dict
 from atnet_rl.ddpg_recipe.config import DDPGConfig
 from atnet_rl.ddpg_recipe.factories import (
@@ -127,7 +127,7 @@ def train_ddpg(
         metrics: dict[str, float] = {}
         if progress.frames >= cfg.collector.init_random_frames:
             with timer.stage("learning"):
-                metrics = population.update(buffer, updates_per_batch, then=early_start(collector))
+                metrics = population.update(buffer, updates_per_batch)
         with timer.stage("collect"):  # the next batch: its member, with the weights just learned
             population.ready(progress.frames // frames_per_batch)
             collector.update_policy_weights_()

@@ -262,9 +262,9 @@ PIPELINED = ("collector.backend=pipelined", f"collector.frames_per_batch={STEPS}
 
 def pipelined_batches(shared: Path, before: float, after: float) -> tuple[list, list, list]:
     """Two batches of the pipelined collector running the bare actor (no exploration noise).
-    After each batch ``update_policy_weights_()`` asks for the next: the actor's weights are
-    multiplied by ``before`` (the collector's ``prepare`` of the next batch) and sent; then they
-    are multiplied by ``after``. Returns the batches and the actors as asked for and
+    As each batch arrives the actor's weights are multiplied by ``before`` (the collector's
+    ``prepare`` of the next batch), the next batch is asked for, and once the batch is handed
+    over they are multiplied by ``after``. Returns the batches and the actors as asked for and
     as after."""
     cfg = load_config(CONFIG, tiny(shared, shared / "runs", *PIPELINED), schema=DDPGConfig)
     expert = ensure_expert(cfg, dataset_seeds(shared / "demos"), None)
@@ -290,7 +290,7 @@ def pipelined_batches(shared: Path, before: float, after: float) -> tuple[list, 
     try:
         for data in collector:  # after the last batch the next weights are kept, not sent
             batches.append(data)
-            collector.update_policy_weights_()  # asks for the next batch: prepare, then send
+            collector.update_policy_weights_()  # nothing: the next batch was asked for already
             with torch.no_grad():
                 for param in actor.parameters():
                     param.mul_(after)

@@ -154,31 +154,6 @@ def test_every_member_forces_each_new_transition_of_the_write():
         assert not torch.equal(flat(learner.loss.value_network_params), start)
 
 
-@pytest.mark.parametrize("batch", [0, 1])
-def test_then_runs_once_the_next_batchs_member_has_learned_and_before_the_others(batch):
-    """With ``then`` (a pipelined collector's request) the member whose turn the next batch is
-    learns first, ``then`` sees its weights learned and the other member's not; a population
-    of one is asked before it learns."""
-    torch.manual_seed(0)
-    two = population(2)
-    two.start_at(batch)
-    buffer = make_replay_buffer(100, 8, forced_per_batch=3)
-    buffer.extend(transitions(30))
-    buffer.extend(transitions(12))
-    seen: list[list[int]] = []
-    metrics = two.update(buffer, 4, then=lambda: seen.append(
-        [learner.updates for learner in two.learners]))
-    following = two.member_of_batch(batch + 1)
-    assert seen == [[4 if k == following else 0 for k in range(2)]]
-    assert [learner.updates for learner in two.learners] == [4, 4]
-    assert metrics["updates"] == 4 and metrics["member1_updates"] == 4
-    one = population(1)
-    buffer.extend(transitions(12))
-    calls: list[int] = []
-    one.update(buffer, 4, then=lambda: calls.append(one.learners[0].updates))
-    assert calls == [0] and one.learners[0].updates == 4
-
-
 def flat(params) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in params.flatten_keys().values()])
 

@@ -7,8 +7,8 @@ backend         what runs where
                 :class:`~torchrl.envs.ParallelEnv` of ``collector.num_workers`` pour worlds
                 when more than one), the embedding (once, for all workers) and the policy.
 ``pipelined``   TorchRL's :class:`~torchrl.collectors.Collector` in one worker process
-                (:class:`PipelinedCollector`): it collects the next batch while this
-                process is still learning from the last, so both cores work at once.
+                (:class:`PipelinedCollector`), one batch ahead: it collects the next batch
+                while this process learns from the last, so both cores work at once.
 ``multi_sync``  TorchRL's :class:`~torchrl.collectors.MultiSyncCollector`:
                 ``collector.num_collectors`` processes on this machine, each building its env
                 from a picklable factory (:func:`~atnet_rl.agents.make_worker_env`) with its
@@ -25,12 +25,9 @@ the exploration noise's annealing buffer) before they collect the next batch, th
 default weight-sync scheme for each (shared memory for ``multi_sync``, Ray's object store for
 ``ray``). The synchronous collectors wait for every worker's share of a batch, so each batch holds
 ``frames_per_batch / num_collectors`` frames of every collector, stacked in worker order.
-The ``pipelined`` collector is asked for batch ``b + 1`` (``update_policy_weights_()``) as soon
-as the member whose turn it is has learned from batch ``b`` (the ``then`` of
-:meth:`~atnet_rl.agents.Population.update`, :func:`early_start`), and collects it while the
-other members learn: the same weights as an in-process collector's. A population of one asks
-before learning, with the weights learned up to batch ``b - 1``: a lag of one batch, for the
-learning that runs meanwhile.
+The ``pipelined`` collector asks for batch ``b + 1`` itself as soon as batch ``b`` arrives, with
+the weights learned up to batch ``b - 1`` (its ``update_policy_weights_()`` does nothing): a lag
+of one batch, for the learning that runs meanwhile.
 """
 
 from __future__ import annotations
@@ -273,15 +270,13 @@ def _collection_server(make_env: Callable[[], EnvBase], policy: TensorDictModule
 
 
 class PipelinedCollector:
-    """TorchRL's :class:`~torchrl.collectors.Collector` in a worker process that collects batch
-    ``b + 1`` while the learner is still learning from batch ``b``.
+    """TorchRL's :class:`~torchrl.collectors.Collector` in a worker process, one batch ahead of
+    the learner: batch ``b + 1`` is collected while the learner learns from batch ``b``.
 
-    :meth:`update_policy_weights_` asks for the next batch: ``prepare(b + 1)`` readies the
-    policy for it (the population's member whose turn it is) and the worker is asked for batch
-    ``b + 1`` with a copy of the policy's weights as they are then. The recipe calls it as soon
-    as that member has learned from batch ``b`` (:func:`early_start`); a batch nobody asked for
-    by the time the loop wants it is asked for then. Why not TorchRL's
-    :class:`~torchrl.collectors.AsyncCollector`: it hands
+    As batch ``b`` arrives, before it is handed to the learner, ``prepare(b + 1)`` readies the
+    policy for the next batch (the population's member whose turn it is) and the worker is asked
+    for batch ``b + 1`` with a copy of the policy's weights as they are then: those learned up
+    to batch ``b - 1``. Why not TorchRL's :class:`~torchrl.collectors.AsyncCollector`: it hands
     over whichever batch is ready with whatever weights the worker last received, so which
     weights collect a batch depends on timing and a run cannot be replayed or resumed to the
     same numbers; here nothing is timed:
@@ -349,21 +344,19 @@ class PipelinedCollector:
         self._ask()
 
     def update_policy_weights_(self) -> None:
-        """Asks for the next batch with the policy's weights as they are now, unless it was
-        asked for already (after the last batch: keeps them, once, for :meth:`state_dict`)."""
-        if self.next is None or self.next["batch"] < self._received:
-            self._ask_next()
+        """Nothing: each batch is asked for with its weights as the one before it arrives."""
 
     def __iter__(self) -> Iterator[TensorDictBase]:
-        self.update_policy_weights_()
+        if self._asked == self._received:
+            self._ask_next()
         while self._received < self._asked:
             batch, seconds = self._worker.receive(
                 f"collector batch {self._received}",
                 "collector.backend=single collects in the learner's process")
             self._timer.add("collect_worker", seconds)
             self._received += 1
+            self._ask_next()
             yield batch
-            self.update_policy_weights_()
 
     def state_dict(self) -> dict[str, Any] | None:
         """The next batch and its weights (``{"batch", "weights"}``; None before the first)."""
@@ -371,14 +364,6 @@ class PipelinedCollector:
 
     def shutdown(self) -> None:
         self._worker.close()
-
-
-def early_start(collector: BaseCollector | PipelinedCollector) -> Callable[[], None] | None:
-    """What starts the next batch as soon as its member has learned (the ``then`` of
-    :meth:`~atnet_rl.agents.Population.update`): a :class:`PipelinedCollector`'s request, so the
-    other members learn while it collects; None for the collectors that collect only when
-    iterated."""
-    return collector.update_policy_weights_ if isinstance(collector, PipelinedCollector) else None
 
 
 def in_flight(collector: BaseCollector | PipelinedCollector) -> dict[str, Any] | None:

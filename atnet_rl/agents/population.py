@@ -34,7 +34,6 @@ Examples:
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tensordict.nn import TensorDictSequential
@@ -129,34 +128,18 @@ class Population:
             self.policy[-1].step(self.frames_per_batch)
         self.start_at(batch)
 
-    def update(self, buffer: TensorDictReplayBuffer, count: int,
-               then: Callable[[], None] | None = None) -> dict[str, float]:
+    def update(self, buffer: TensorDictReplayBuffer, count: int) -> dict[str, float]:
         """``count`` updates of every member on ``buffer``, each forcing the new transitions of
         the buffer's last write; member 0's metrics as :meth:`Learner.update` names them, the
-        others' prefixed ``member<k>_``.
-
-        ``then`` (a collector in another process starting the next batch): the member whose
-        turn the next batch is learns first, then ``then()`` runs, so that batch is collected
-        with weights as fresh as an in-process collector's while the other members learn. A
-        population of one calls it first instead: waiting for its only member would leave
-        nothing to overlap, so its batch is collected with the weights of the batch before.
-        """
-        order = list(range(self.size))
-        if then is not None:
-            first = self.member_of_batch(self.batch + 1)
-            order = [first, *(k for k in order if k != first)]
-            if self.size == 1:
-                then()
+        others' prefixed ``member<k>_``."""
         queue = buffer.sampler.queued_index
         metrics: dict[str, float] = {}
-        for i, k in enumerate(order):
-            if i:
+        for k, learner in enumerate(self.learners):
+            if k:
                 buffer.sampler.requeue(queue)
-            numbers = self.learners[k].update(buffer, count)
+            numbers = learner.update(buffer, count)
             metrics.update(numbers if k == 0 else
                            {f"member{k}_{key}": value for key, value in numbers.items()})
-            if then is not None and i == 0 and self.size > 1:
-                then()
         return metrics
 
     def learner_parts(self) -> dict[str, Learner]:

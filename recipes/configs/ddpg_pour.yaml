@@ -150,9 +150,9 @@ population:                 # beyond the paper: several agents in one run (atnet
                             # scores each, and the kept actor is the best of any. 1: the plain DDPG run (the
                             # paper's). Costs size x the updates and the evaluations, not more frames
 collector:
-  backend: single           # single: TorchRL's Collector in this process; pipelined: the same in a second process
-                            # (the next batch's member learns first, then it collects while the other learns;
-                            # one member: it collects with the weights of the last batch); multi_sync: its MultiSyncCollector,
+  backend: single           # single: TorchRL's Collector in this process; pipelined: the same in a second process,
+                            # one batch ahead (it collects the next batch while this process learns, with the
+                            # weights learned up to the last one); multi_sync: its MultiSyncCollector,
                             # num_collectors processes each with its own env and embedding network; ray: its
                             # RayCollector, the same on a Ray cluster (pip install -e ".[distributed]")
   total_frames: 40000       # env frames to collect (500 episodes of 80 steps, 250 per agent)
