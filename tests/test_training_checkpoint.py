@@ -63,6 +63,20 @@ def test_random_bytes_as_a_checkpoint_name_the_file_and_do_not_advise_unsafe_loa
     assert "weights_only=False" not in str(raised.value)
 
 
+@pytest.mark.parametrize(("data", "raised"), [
+    (b"\x80\x02a.", "IndexError"),  # APPEND on an empty stack
+    (b"\x80\x02h\x05.", "KeyError"),  # a memo entry that was never put
+    (b"\x80\x02X\x02\x00\x00\x00\xff\xfe.", "UnicodeDecodeError"),  # a string that is not UTF-8
+])
+def test_bytes_that_break_the_unpickler_are_an_unreadable_checkpoint(tmp_path, data, raised):
+    """What os.urandom gives now and then: torch's restricted unpickler fails on such bytes with
+    other errors than UnpicklingError, and each is the same one-line refusal."""
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(data)
+    with pytest.raises(CheckpointError, match=f"{path} is not a readable .*\\({raised}\\)"):
+        load_training_state(path)
+
+
 def test_a_planted_pickle_in_the_buffer_directory_is_refused_and_never_run(tmp_path):
     run = tmp_path / "run"
     checkpoint = saved_run(run)

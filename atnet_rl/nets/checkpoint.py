@@ -17,7 +17,6 @@ Examples:
 from __future__ import annotations
 
 import os
-import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -49,7 +48,12 @@ def load_weights(path: str | os.PathLike, what: str = "checkpoint") -> Any:
         raise MissingFileError(f"no {what} file at {path}")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError) as err:
+    # Not a narrower list: on arbitrary bytes torch's restricted unpickler fails with whatever
+    # its opcode handlers meet (IndexError on an empty stack, KeyError on a missing memo entry,
+    # UnicodeDecodeError, ...), and none of it ran the file's code.
+    except Exception as err:
+        if isinstance(err, MemoryError):
+            raise
         raise CheckpointError(
             f"{path} is not a readable {what}: not a torch.save file of tensors and plain values "
             f"({type(err).__name__}); it was not unpickled, since that could run code it holds"
